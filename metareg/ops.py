@@ -1,0 +1,263 @@
+"""Point operations of the FlowNet3D family in plain PyTorch (any device, no compiled extension).
+
+Conventions: clouds are ``(B, N, 3)``, features ``(B, N, C)``, neighbour indices ``(B, S, K)``
+(int64) index into the N points of the same batch element.
+
+Every search that needs pairwise distances works in chunks of query points so that at most
+``chunk_bytes`` bytes of distances exist at once (per call, for the whole batch). A 16384-point
+KITTI cloud would otherwise allocate a 16384 x 16384 float matrix (1 GiB) per batch element.
+The default budget is :data:`DEFAULT_CHUNK_BYTES`; pass ``chunk_bytes`` to override it.
+
+Neighbour *selection* carries no gradient (indices are discrete); gradients flow through
+:func:`group` and :func:`three_interpolate`, which gather the differentiable coordinates and
+features.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = [
+    "DEFAULT_CHUNK_BYTES",
+    "square_distance",
+    "farthest_point_sample",
+    "ball_query",
+    "knn",
+    "group",
+    "three_nn",
+    "three_interpolate",
+    "nearest_neighbor",
+]
+
+#: Distances materialised at once by one search call (bytes). 256 MiB keeps a KITTI-scale
+#: (16384-point) search well inside a laptop's memory while leaving chunks large enough that the
+#: per-chunk Python overhead is negligible.
+DEFAULT_CHUNK_BYTES = 256 * 2**20
+
+
+def _check_cloud(x: torch.Tensor, name: str) -> None:
+    if x.dim() != 3 or x.shape[-1] != 3:
+        raise ValueError(f"{name} must be a (B, N, 3) point cloud, got shape {tuple(x.shape)}.")
+
+
+def _query_chunk(batch: int, num_points: int, chunk_bytes: int | None, itemsize: int = 4) -> int:
+    """Number of query points per chunk so that (batch, chunk, num_points) distances fit the budget."""
+    budget = DEFAULT_CHUNK_BYTES if chunk_bytes is None else int(chunk_bytes)
+    if budget <= 0:
+        raise ValueError(f"chunk_bytes must be positive, got {chunk_bytes}.")
+    # A few temporaries of the same size live at once (distances, mask, keys): count three.
+    return max(1, budget // (3 * itemsize * max(1, batch) * max(1, num_points)))
+
+
+def square_distance(query: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Squared Euclidean distances between every query and every point.
+
+    Args:
+        query: (B, S, 3).
+        points: (B, N, 3).
+    Returns:
+        (B, S, N) squared distances, clamped at 0 (the expansion |a|^2 - 2ab + |b|^2 can dip
+        slightly negative through rounding).
+    """
+    # The matmul expansion is several times faster than materialising (B, S, N, 3) differences.
+    d = torch.baddbmm(
+        (points * points).sum(-1).unsqueeze(1),  # (B, 1, N)
+        query,
+        points.transpose(1, 2),
+        alpha=-2.0,
+    )
+    d = d + (query * query).sum(-1).unsqueeze(-1)  # (B, S, N)
+    return d.clamp_min_(0.0)
+
+
+@torch.no_grad()
+def farthest_point_sample(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
+    """Farthest point sampling, starting from index 0 as the CUDA kernels of PointNet++ do.
+
+    Args:
+        xyz: (B, N, 3) cloud.
+        npoint: number of points to select, 1 <= npoint <= N.
+    Returns:
+        (B, npoint) int64 indices; the first is always 0, each next one is the point farthest
+        from those already chosen (ties broken by the lowest index).
+    """
+    _check_cloud(xyz, "xyz")
+    B, N, _ = xyz.shape
+    if not 1 <= npoint <= N:
+        raise ValueError(f"npoint must be between 1 and the number of points ({N}), got {npoint}.")
+    idx = torch.zeros(B, npoint, dtype=torch.long, device=xyz.device)
+    min_d = torch.full((B, N), float("inf"), dtype=xyz.dtype, device=xyz.device)
+    batch = torch.arange(B, device=xyz.device)
+    last = torch.zeros(B, dtype=torch.long, device=xyz.device)
+    for i in range(1, npoint):
+        centre = xyz[batch, last].unsqueeze(1)  # (B, 1, 3)
+        d = ((xyz - centre) ** 2).sum(-1)  # (B, N)
+        torch.minimum(min_d, d, out=min_d)
+        last = min_d.argmax(-1)
+        idx[:, i] = last
+    return idx
+
+
+@torch.no_grad()
+def ball_query(
+    query: torch.Tensor,
+    points: torch.Tensor,
+    radius: float,
+    nsample: int,
+    chunk_bytes: int | None = None,
+) -> torch.Tensor:
+    """FlowNet3D's ball query: the FIRST ``nsample`` points in index order within ``radius``.
+
+    Semantics of the CUDA kernel everyone used: neighbours are not the nearest but the lowest
+    indices with ``|p - q| < radius``; a query with fewer hits is padded by repeating its first
+    hit. A query with no hit at all (possible only when queries are not drawn from ``points``)
+    falls back to its nearest point, where the CUDA kernel would return index 0 of the cloud.
+
+    Args:
+        query: (B, S, 3) ball centres.
+        points: (B, N, 3) cloud searched.
+        radius: ball radius (> 0).
+        nsample: K, neighbours per query (>= 1; K > N pads like any sparse ball).
+        chunk_bytes: distance-memory budget, see the module docstring.
+    Returns:
+        (B, S, K) int64 indices into ``points``.
+    """
+    _check_cloud(query, "query")
+    _check_cloud(points, "points")
+    if radius <= 0:
+        raise ValueError(f"radius must be positive, got {radius}.")
+    B, S, _ = query.shape
+    N = points.shape[1]
+    if nsample < 1:
+        raise ValueError(f"nsample must be at least 1, got {nsample}.")
+    k = min(nsample, N)
+    r2 = radius * radius
+    order = torch.arange(N, device=points.device)
+    out = []
+    step = _query_chunk(B, N, chunk_bytes)
+    for s in range(0, S, step):
+        d = square_distance(query[:, s : s + step], points)  # (B, s, N)
+        # Key = the index for points inside the ball, N (past every index) outside: the k
+        # smallest keys are then the first k points in index order.
+        key = torch.where(d < r2, order, N)
+        first, _ = key.topk(k, dim=-1, largest=False, sorted=True)  # (B, s, k)
+        if k < nsample:
+            first = torch.cat([first, first.new_full((*first.shape[:-1], nsample - k), N)], dim=-1)
+        head = first[..., :1]
+        empty = head == N
+        if empty.any():
+            head = torch.where(empty, d.argmin(-1, keepdim=True), head)
+        out.append(torch.where(first == N, head, first))  # (B, s, K)
+    return torch.cat(out, dim=1)
+
+
+@torch.no_grad()
+def knn(
+    query: torch.Tensor,
+    points: torch.Tensor,
+    k: int,
+    chunk_bytes: int | None = None,
+    return_distance: bool = False,
+):
+    """The k nearest points of every query, nearest first.
+
+    Args:
+        query: (B, S, 3).
+        points: (B, N, 3).
+        k: neighbours per query (1 <= k <= N).
+        chunk_bytes: distance-memory budget, see the module docstring.
+        return_distance: also return the squared distances.
+    Returns:
+        (B, S, k) int64 indices, and with ``return_distance`` a (B, S, k) tensor of squared
+        distances (no gradient: use :func:`group` on the indices to differentiate).
+    """
+    _check_cloud(query, "query")
+    _check_cloud(points, "points")
+    B, S, _ = query.shape
+    N = points.shape[1]
+    if not 1 <= k <= N:
+        raise ValueError(f"k must be between 1 and the number of points ({N}), got {k}.")
+    idx_out, d_out = [], []
+    step = _query_chunk(B, N, chunk_bytes)
+    for s in range(0, S, step):
+        d = square_distance(query[:, s : s + step], points)
+        dk, ik = d.topk(k, dim=-1, largest=False, sorted=True)
+        idx_out.append(ik)
+        d_out.append(dk)
+    idx = torch.cat(idx_out, dim=1)
+    if return_distance:
+        return idx, torch.cat(d_out, dim=1)
+    return idx
+
+
+def group(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Gather per-point values by neighbour indices (differentiable in ``values``).
+
+    Args:
+        values: (B, N, C) coordinates or features.
+        idx: (B, S, K) or (B, S) int64 indices into the N points.
+    Returns:
+        (B, S, K, C), or (B, S, C) for 2-D ``idx``.
+    """
+    B, N, C = values.shape
+    if idx.shape[0] != B:
+        raise ValueError(f"idx has batch size {idx.shape[0]} but values have {B}.")
+    # One flat index_select over the whole batch is much faster than torch.gather with an
+    # index expanded over C channels.
+    offset = (torch.arange(B, device=idx.device) * N).view(B, *([1] * (idx.dim() - 1)))
+    flat = (idx + offset).reshape(-1)
+    return values.reshape(B * N, C).index_select(0, flat).view(*idx.shape, C)
+
+
+@torch.no_grad()
+def three_nn(query: torch.Tensor, points: torch.Tensor, chunk_bytes: int | None = None):
+    """Three nearest points and inverse-distance weights, as in PointNet++ feature propagation.
+
+    Args:
+        query: (B, S, 3) points to interpolate at.
+        points: (B, N, 3) points carrying the values, N >= 1 (with N < 3 neighbours repeat).
+    Returns:
+        idx (B, S, 3) int64 and weights (B, S, 3) summing to 1 over the last axis, with
+        w_i proportional to 1 / max(d_i, 1e-10) and d_i the Euclidean distance.
+    """
+    k = min(3, points.shape[1])
+    idx, d2 = knn(query, points, k, chunk_bytes=chunk_bytes, return_distance=True)
+    if k < 3:
+        reps = [idx[..., i % k] for i in range(3)]
+        idx = torch.stack(reps, -1)
+        d2 = torch.stack([d2[..., i % k] for i in range(3)], -1)
+    inv = 1.0 / d2.sqrt().clamp_min(1e-10)
+    return idx, inv / inv.sum(-1, keepdim=True)
+
+
+def three_interpolate(
+    query: torch.Tensor, points: torch.Tensor, values: torch.Tensor, chunk_bytes: int | None = None
+) -> torch.Tensor:
+    """Inverse-distance interpolation of per-point values from the 3 nearest points.
+
+    Args:
+        query: (B, S, 3) where to interpolate.
+        points: (B, N, 3) where the values live.
+        values: (B, N, C).
+    Returns:
+        (B, S, C). Exact at query points that coincide with a point of ``points``, and exact for
+        constant fields; a convex combination of the three neighbours' values otherwise.
+    """
+    idx, w = three_nn(query, points, chunk_bytes=chunk_bytes)
+    return (group(values, idx) * w.unsqueeze(-1)).sum(2)  # (B, S, 3, C) -> (B, S, C)
+
+
+def nearest_neighbor(
+    query: torch.Tensor, points: torch.Tensor, chunk_bytes: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest point of every query, with a differentiable squared distance.
+
+    Args:
+        query: (B, S, 3).
+        points: (B, N, 3).
+    Returns:
+        squared distances (B, S), differentiable in both clouds, and indices (B, S) int64.
+    """
+    idx = knn(query, points, 1, chunk_bytes=chunk_bytes)[..., 0]  # (B, S)
+    nearest = group(points, idx)  # (B, S, 3)
+    return ((query - nearest) ** 2).sum(-1), idx
