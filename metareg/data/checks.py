@@ -34,7 +34,9 @@ def check_cloud(arr, key: str, path, min_points: int = 1, num: int | None = None
 def check_keys(keys, required, path) -> None:
     missing = [k for k in required if k not in keys]
     if missing:
-        raise ValueError(f"{path}: missing key(s) {missing}; expected keys {list(required)}, found {sorted(keys)}.")
+        raise ValueError(
+            f"{path}: missing key(s) {missing}; expected keys {list(required)}, found {sorted(keys)}."
+        )
 
 
 def load_npz(path, required) -> dict:

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from .checks import check_cloud, require_dir
+from .checks import require_dir
 from .noise import apply_noise
 from .synthshapes import MODELNET40_CATEGORIES
 
@@ -48,8 +48,11 @@ def _h5_files(root: str, split: str) -> list[str]:
             if not os.path.exists(f):
                 raise FileNotFoundError(f"{listing} lists {os.path.basename(f)}, but {f} does not exist.")
     else:
-        files = sorted(os.path.join(root, f) for f in os.listdir(root)
-                       if f.startswith(f"ply_data_{split}") and f.endswith(".h5"))
+        files = sorted(
+            os.path.join(root, f)
+            for f in os.listdir(root)
+            if f.startswith(f"ply_data_{split}") and f.endswith(".h5")
+        )
     if not files:
         raise FileNotFoundError(f"no ply_data_{split}*.h5 files (nor {split}_files.txt) in {root}.")
     return files
@@ -63,16 +66,22 @@ def _read_h5(path: str, with_normals: bool):
     with f:
         for k in ("data", "label"):
             if k not in f:
-                raise ValueError(f"{path}: missing dataset '{k}'; expected 'data' (n, N, 3) and 'label' (n, 1).")
+                raise ValueError(
+                    f"{path}: missing dataset '{k}'; expected 'data' (n, N, 3) and 'label' (n, 1)."
+                )
         data, label = f["data"][:], f["label"][:]
         normal = f["normal"][:] if with_normals and "normal" in f else None
     if data.dtype.kind != "f" or data.ndim != 3 or data.shape[2] != 3:
-        raise ValueError(f"{path}: 'data' must be a float array of shape (n, N, 3), got {data.dtype} {data.shape}.")
+        raise ValueError(
+            f"{path}: 'data' must be a float array of shape (n, N, 3), got {data.dtype} {data.shape}."
+        )
     if data.shape[1] == 0:
         raise ValueError(f"{path}: 'data' holds empty clouds (shape {data.shape}).")
     if label.dtype.kind not in "iu" or label.reshape(len(label), -1).shape != (len(data), 1):
-        raise ValueError(f"{path}: 'label' must be integers of shape (n, 1) with n = {len(data)}, "
-                         f"got {label.dtype} {label.shape}.")
+        raise ValueError(
+            f"{path}: 'label' must be integers of shape (n, 1) with n = {len(data)}, "
+            f"got {label.dtype} {label.shape}."
+        )
     label = label.reshape(-1).astype(np.int64)
     if label.min(initial=0) < 0 or label.max(initial=0) >= 40:
         raise ValueError(f"{path}: labels must lie in [0, 40), got range [{label.min()}, {label.max()}].")
@@ -88,8 +97,14 @@ class ModelNet40H5(Dataset):
     Items: {'points': (num_points, 3) float32, 'label': () int64, ['normal': (num_points, 3) float32]}.
     """
 
-    def __init__(self, root, split: str = "train", categories: Iterable | None = None, num_points: int = 2048,
-                 with_normals: bool = False):
+    def __init__(
+        self,
+        root,
+        split: str = "train",
+        categories: Iterable | None = None,
+        num_points: int = 2048,
+        with_normals: bool = False,
+    ):
         if split not in ("train", "test"):
             raise ValueError(f"split must be 'train' or 'test', got {split!r}.")
         root = require_dir(root, "ModelNet40 HDF5")
@@ -99,7 +114,9 @@ class ModelNet40H5(Dataset):
         for path in self.files:
             d, lab, n = _read_h5(path, with_normals)
             if d.shape[1] < num_points:
-                raise ValueError(f"{path}: clouds have {d.shape[1]} points, fewer than num_points={num_points}.")
+                raise ValueError(
+                    f"{path}: clouds have {d.shape[1]} points, fewer than num_points={num_points}."
+                )
             sel = np.ones(len(lab), bool) if keep is None else np.isin(lab, sorted(keep))
             data.append(d[sel, :num_points])
             label.append(lab[sel])
@@ -115,7 +132,10 @@ class ModelNet40H5(Dataset):
         return len(self.data)
 
     def __getitem__(self, i: int) -> dict:
-        item = {"points": torch.from_numpy(self.data[i]), "label": torch.tensor(self.label[i], dtype=torch.int64)}
+        item = {
+            "points": torch.from_numpy(self.data[i]),
+            "label": torch.tensor(self.label[i], dtype=torch.int64),
+        }
         if self.normal is not None:
             item["normal"] = torch.from_numpy(self.normal[i])
         return item
@@ -149,21 +169,25 @@ def read_off(path) -> tuple[np.ndarray, np.ndarray]:
         nv, nf = int(counts[0]), int(counts[1])
         verts = np.array([[float(x) for x in ln[:3]] for ln in body[:nv]], dtype=np.float64).reshape(-1, 3)
         tris = []
-        for ln in body[nv:nv + nf]:
+        for ln in body[nv : nv + nf]:
             k = int(ln[0])
-            idx = [int(x) for x in ln[1:1 + k]]
+            idx = [int(x) for x in ln[1 : 1 + k]]
             tris += [(idx[0], idx[j], idx[j + 1]) for j in range(1, k - 1)]
     except (ValueError, IndexError) as e:
         raise ValueError(f"{path}: malformed OFF body ({e}).") from e
     faces = np.array(tris, dtype=np.int64).reshape(-1, 3)
     if len(verts) != nv or len(faces) == 0:
-        raise ValueError(f"{path}: expected {nv} vertices and {nf} faces, found {len(verts)} and no usable faces.")
+        raise ValueError(
+            f"{path}: expected {nv} vertices and {nf} faces, found {len(verts)} and no usable faces."
+        )
     if faces.max() >= nv or faces.min() < 0:
         raise ValueError(f"{path}: face indices out of range for {nv} vertices.")
     return verts, faces
 
 
-def sample_mesh(verts: np.ndarray, faces: np.ndarray, num_points: int, rng: np.random.Generator) -> np.ndarray:
+def sample_mesh(
+    verts: np.ndarray, faces: np.ndarray, num_points: int, rng: np.random.Generator
+) -> np.ndarray:
     """(num_points, 3) float32 points uniform by area on a triangle mesh, normalised to the unit sphere."""
     tri = verts[faces]  # (F, 3, 3)
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
@@ -184,8 +208,14 @@ class ModelNet40Off(Dataset):
     Items as ModelNet40H5. Sampled clouds are cached in memory (a mesh is parsed once).
     """
 
-    def __init__(self, root, split: str = "train", categories: Iterable | None = None, num_points: int = 2048,
-                 seed: int = 0):
+    def __init__(
+        self,
+        root,
+        split: str = "train",
+        categories: Iterable | None = None,
+        num_points: int = 2048,
+        seed: int = 0,
+    ):
         root = require_dir(root, "ModelNet40 OFF")
         keep = _label_set(categories)
         self.files, self.labels = [], []
@@ -200,7 +230,9 @@ class ModelNet40Off(Dataset):
                     self.files.append(os.path.join(d, f))
                     self.labels.append(lab)
         if not self.files:
-            raise FileNotFoundError(f"no <category>/{split}/*.off files under {root} (ModelNet40 OFF layout).")
+            raise FileNotFoundError(
+                f"no <category>/{split}/*.off files under {root} (ModelNet40 OFF layout)."
+            )
         self.num_points, self.seed = num_points, seed
         self._cache: dict[int, np.ndarray] = {}
 
@@ -214,7 +246,10 @@ class ModelNet40Off(Dataset):
                 self._cache[i] = sample_mesh(v, f, self.num_points, np.random.default_rng([self.seed, i]))
             except ValueError as e:
                 raise ValueError(f"{self.files[i]}: {e}") from e
-        return {"points": torch.from_numpy(self._cache[i]), "label": torch.tensor(self.labels[i], dtype=torch.int64)}
+        return {
+            "points": torch.from_numpy(self._cache[i]),
+            "label": torch.tensor(self.labels[i], dtype=torch.int64),
+        }
 
 
 # --------------------------------------------------------------------------------------------------
@@ -223,7 +258,7 @@ class ModelNet40Off(Dataset):
 
 
 def euler_to_matrix(ax: float, ay: float, az: float) -> np.ndarray:
-    """R = Rx(ax) Ry(ay) Rz(az) (radians): rotate about z, then y, then x, in fixed axes (DCP's convention)."""
+    """R = Rx(ax) Ry(ay) Rz(az), angles in radians: rotate about z, then y, then x, in fixed axes (as DCP)."""
     cx, sx, cy, sy, cz, sz = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), np.cos(az), np.sin(az)
     Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
     Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
@@ -254,8 +289,16 @@ class RigidPairs(Dataset):
     every evaluation, and every instance, sees identical pairs.
     """
 
-    def __init__(self, clouds: Sequence, train: bool, seed: int = 0, noise: str | None = None,
-                 max_angle: float = 45.0, max_translation: float = 0.5, scale: float = 10.0):
+    def __init__(
+        self,
+        clouds: Sequence,
+        train: bool,
+        seed: int = 0,
+        noise: str | None = None,
+        max_angle: float = 45.0,
+        max_translation: float = 0.5,
+        scale: float = 10.0,
+    ):
         self.clouds, self.train, self.seed, self.noise = clouds, train, seed, noise
         self.max_angle, self.max_translation, self.scale = max_angle, max_translation, scale
         if noise not in (None, "none", "clean", "gd", "di", "po"):
@@ -278,22 +321,31 @@ class RigidPairs(Dataset):
         flow = target - points  # ground truth BEFORE permuting
         p1, p2 = rng.permutation(len(points)), rng.permutation(len(points))
         s = np.float32(self.scale)
-        pair = {"source": points[p1] * s, "target": target[p2] * s, "flow": flow[p1] * s,
-                "mask": np.ones(len(points), bool), "rotation": R, "translation": t * s}
+        pair = {
+            "source": points[p1] * s,
+            "target": target[p2] * s,
+            "flow": flow[p1] * s,
+            "mask": np.ones(len(points), bool),
+            "rotation": R,
+            "translation": t * s,
+        }
         return apply_noise(pair, self.noise, rng)
 
     def __getitem__(self, i: int) -> dict:
         points, label = _points_of(self.clouds[i])
         pair = self.make_pair(points, self._rng(i))
-        item = {k: torch.from_numpy(np.ascontiguousarray(v, dtype=bool if k == "mask" else np.float32))
-                for k, v in pair.items()}
+        item = {
+            k: torch.from_numpy(np.ascontiguousarray(v, dtype=bool if k == "mask" else np.float32))
+            for k, v in pair.items()
+        }
         if label is not None:
             item["label"] = torch.tensor(label, dtype=torch.int64)
         return item
 
 
-def modelnet40_pairs(root, setting: str = "unseen", noise: str | None = None, seed: int = 0,
-                     fmt: str = "h5", **kw) -> tuple[RigidPairs, RigidPairs]:
+def modelnet40_pairs(
+    root, setting: str = "unseen", noise: str | None = None, seed: int = 0, fmt: str = "h5", **kw
+) -> tuple[RigidPairs, RigidPairs]:
     """(train pairs, test pairs) for a paper setting.
 
     setting: 'unseen' (train split of labels 0-19, test split of labels 20-39, Table 2), or 'seen'

@@ -62,9 +62,13 @@ def outliers(pair: dict, rng: np.random.Generator, count: int = 148, bound: floa
     pair["flow"] = np.concatenate([pair["flow"], np.zeros((count, 3), np.float32)])
     pair["mask"] = np.concatenate([pair["mask"], np.zeros(count, bool)])
     if "source_color" in pair:
-        pair["source_color"] = np.concatenate([pair["source_color"], rng.uniform(0, 1, (count, 3)).astype(np.float32)])
+        pair["source_color"] = np.concatenate(
+            [pair["source_color"], rng.uniform(0, 1, (count, 3)).astype(np.float32)]
+        )
     if "target_color" in pair:
-        pair["target_color"] = np.concatenate([pair["target_color"], rng.uniform(0, 1, (count, 3)).astype(np.float32)])
+        pair["target_color"] = np.concatenate(
+            [pair["target_color"], rng.uniform(0, 1, (count, 3)).astype(np.float32)]
+        )
     ps, pt = rng.permutation(n + count), rng.permutation(m + count)
     for k in ("source", "flow", "mask", "source_color"):
         if k in pair:

@@ -33,8 +33,15 @@ def _load_h5_folder(folder, split: str):
     return np.concatenate(data), np.concatenate(label).astype(np.int64)
 
 
-def render_category_grid(h5_folder_or_arrays, path, per_category: int = 4, split: str = "train",
-                         names=None, max_points: int = 1024, view=(20, -60)) -> str:
+def render_category_grid(
+    h5_folder_or_arrays,
+    path,
+    per_category: int = 4,
+    split: str = "train",
+    names=None,
+    max_points: int = 1024,
+    view=(20, -60),
+) -> str:
     """Render `per_category` clouds of each category as one row of 3-D scatter plots; returns `path`.
 
     h5_folder_or_arrays: a `modelnet40_ply_hdf5_2048`-style folder, or a tuple (points (n, N, 3),
@@ -70,22 +77,40 @@ def render_category_grid(h5_folder_or_arrays, path, per_category: int = 4, split
     return str(path)
 
 
-def render_scene_flow(points1, points2, flow, path, max_points: int = 4096, title: str | None = None,
-                      view=(20, -70)) -> str:
+def render_scene_flow(
+    points1,
+    points2,
+    flow,
+    path,
+    max_points: int = 4096,
+    title: str | None = None,
+    view=(20, -70),
+    up: str = "z",
+) -> str:
     """The paper's scene-flow picture: frame 1 red, frame 2 green, frame 1 + flow blue; returns `path`.
 
-    points1 (N, 3), points2 (M, 3), flow (N, 3): numpy arrays or tensors.
+    points1 (N, 3), points2 (M, 3), flow (N, 3): numpy arrays or tensors. up: which data axis is drawn
+    vertical: 'z', 'y', or '-y' (camera coordinates with y down, as FlyingThings3D / FlyingShapes3D).
     """
+    if up not in ("z", "y", "-y"):
+        raise ValueError(f"up must be 'z', 'y' or '-y', got {up!r}.")
     plt = _plt()
-    p1, p2, fl = (np.asarray(getattr(a, "numpy", lambda: a)(), dtype=np.float32) for a in (points1, points2, flow))
+    arrays = (points1, points2, flow)
+    p1, p2, fl = (np.asarray(a.numpy() if hasattr(a, "numpy") else a, np.float32) for a in arrays)
     rng = np.random.default_rng(0)
     i1 = rng.permutation(len(p1))[:max_points]
     i2 = rng.permutation(len(p2))[:max_points]
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(111, projection="3d")
-    for p, col, lab in ((p1[i1], "red", "frame 1"), (p2[i2], "green", "frame 2"),
-                        (p1[i1] + fl[i1], "blue", "frame 1 + flow")):
-        ax.scatter(p[:, 0], p[:, 1], p[:, 2], s=0.8, c=col, label=lab, depthshade=False)
+    for p, col, lab in (
+        (p1[i1], "red", "frame 1"),
+        (p2[i2], "green", "frame 2"),
+        (p1[i1] + fl[i1], "blue", "frame 1 + flow"),
+    ):
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        if up != "z":  # depth (z) becomes the horizontal depth axis
+            x, y, z = x, z, (y if up == "y" else -y)
+        ax.scatter(x, y, z, s=0.8, c=col, label=lab, depthshade=False, alpha=0.6)
     ax.view_init(*view)
     ax.legend(loc="upper right", markerscale=8)
     if title:

@@ -127,7 +127,9 @@ def _legs4(w: float, d: float, h: float, r: float, inset: float, z0: float = 0.0
             if round_:
                 out.append(_rod(bot, top, r))
             else:
-                out.append(_box((2 * r, 2 * r, h), ((top[0] + bot[0]) / 2, (top[1] + bot[1]) / 2, z0 + h / 2)))
+                out.append(
+                    _box((2 * r, 2 * r, h), ((top[0] + bot[0]) / 2, (top[1] + bot[1]) / 2, z0 + h / 2))
+                )
     return out
 
 
@@ -139,8 +141,16 @@ def _legs4(w: float, d: float, h: float, r: float, inset: float, z0: float = 0.0
 def _airplane(g: np.random.Generator):
     L = g.uniform(3.5, 5.0)
     R = L * g.uniform(0.045, 0.075)
-    prof = [(0, 0), (0.5 * R, 0.03 * L), (0.9 * R, 0.12 * L), (R, 0.25 * L), (R, 0.7 * L),
-            (0.55 * R, 0.92 * L), (0.2 * R, L), (0, L)]
+    prof = [
+        (0, 0),
+        (0.5 * R, 0.03 * L),
+        (0.9 * R, 0.12 * L),
+        (R, 0.25 * L),
+        (R, 0.7 * L),
+        (0.55 * R, 0.92 * L),
+        (0.2 * R, L),
+        (0, L),
+    ]
     fus = _revolve(prof, sections=20)
     fus.apply_transform(_rot(np.pi / 2, [0, 1, 0]))  # z -> x: nose at x = 0, tail at x = L
     parts = [fus]
@@ -154,7 +164,7 @@ def _airplane(g: np.random.Generator):
     th = 0.1 * chord
     for s in (-1, 1):
         pts = []
-        for (x, y, z, c) in [(x0, 0, zw, chord), (x0 + sweep, s * span / 2, zw + dihedral, chord * taper)]:
+        for x, y, z, c in [(x0, 0, zw, chord), (x0 + sweep, s * span / 2, zw + dihedral, chord * taper)]:
             for dz in (-th / 2, th / 2):
                 pts += [(x, y, z + dz), (x + c, y, z + dz * 0.5)]
         parts.append(_hull(pts))
@@ -162,34 +172,61 @@ def _airplane(g: np.random.Generator):
     fin_h = L * g.uniform(0.12, 0.2)
     fc = L * g.uniform(0.1, 0.16)
     xt = L * 0.97 - fc
-    parts.append(_hull([(xt, -0.02 * fc, R * 0.5), (xt + fc, -0.02 * fc, R * 0.5), (xt + fc, 0.02 * fc, R * 0.5),
-                        (xt, 0.02 * fc, R * 0.5), (xt + fc * 0.8, 0, R * 0.5 + fin_h),
-                        (xt + fc, 0, R * 0.5 + fin_h)]))
+    parts.append(
+        _hull(
+            [
+                (xt, -0.02 * fc, R * 0.5),
+                (xt + fc, -0.02 * fc, R * 0.5),
+                (xt + fc, 0.02 * fc, R * 0.5),
+                (xt, 0.02 * fc, R * 0.5),
+                (xt + fc * 0.8, 0, R * 0.5 + fin_h),
+                (xt + fc, 0, R * 0.5 + fin_h),
+            ]
+        )
+    )
     hs = span * g.uniform(0.25, 0.38)
     zt = g.choice([0.3 * R, 0.45 * fin_h + 0.5 * R])
     for s in (-1, 1):
-        parts.append(_hull([(xt, 0, zt - 0.02), (xt + fc * 0.9, 0, zt - 0.02), (xt, 0, zt + 0.02),
-                            (xt + fc * 0.9, 0, zt + 0.02), (xt + fc * 0.6, s * hs / 2, zt),
-                            (xt + fc, s * hs / 2, zt)]))
+        parts.append(
+            _hull(
+                [
+                    (xt, 0, zt - 0.02),
+                    (xt + fc * 0.9, 0, zt - 0.02),
+                    (xt, 0, zt + 0.02),
+                    (xt + fc * 0.9, 0, zt + 0.02),
+                    (xt + fc * 0.6, s * hs / 2, zt),
+                    (xt + fc, s * hs / 2, zt),
+                ]
+            )
+        )
     n_eng = g.choice([0, 2, 2, 4])
     er = R * g.uniform(0.35, 0.5)
     for k in range(n_eng // 2):
         frac = 0.35 if n_eng == 2 else (0.28, 0.62)[k]
         for s in (-1, 1):
             xe = x0 + sweep * frac * 2 - 0.3 * chord
-            parts.append(_cyl(er, chord * 0.7, (xe, s * span / 2 * frac, zw - er * 1.3), axis="x", sections=14))
+            parts.append(
+                _cyl(er, chord * 0.7, (xe, s * span / 2 * frac, zw - er * 1.3), axis="x", sections=14)
+            )
     return parts
 
 
 def _bathtub(g):
     L, W, H = g.uniform(1.5, 2.0), g.uniform(0.7, 0.95), g.uniform(0.45, 0.65)
     t = g.uniform(0.05, 0.12)
-    parts = [_box((L, W, t), (0, 0, t / 2 + 0.05)),
-             _box((t, W, H), (-L / 2 + t / 2, 0, H / 2 + 0.05)), _box((t, W, H), (L / 2 - t / 2, 0, H / 2 + 0.05)),
-             _box((L, t, H), (0, -W / 2 + t / 2, H / 2 + 0.05)), _box((L, t, H), (0, W / 2 - t / 2, H / 2 + 0.05))]
+    parts = [
+        _box((L, W, t), (0, 0, t / 2 + 0.05)),
+        _box((t, W, H), (-L / 2 + t / 2, 0, H / 2 + 0.05)),
+        _box((t, W, H), (L / 2 - t / 2, 0, H / 2 + 0.05)),
+        _box((L, t, H), (0, -W / 2 + t / 2, H / 2 + 0.05)),
+        _box((L, t, H), (0, W / 2 - t / 2, H / 2 + 0.05)),
+    ]
     if g.random() < 0.5:  # claw feet
-        parts += [_sphere(0.07, (sx * (L / 2 - 0.15), sy * (W / 2 - 0.12), 0.05))
-                  for sx in (-1, 1) for sy in (-1, 1)]
+        parts += [
+            _sphere(0.07, (sx * (L / 2 - 0.15), sy * (W / 2 - 0.12), 0.05))
+            for sx in (-1, 1)
+            for sy in (-1, 1)
+        ]
     else:  # plinth
         parts.append(_box((L * 0.97, W * 0.97, 0.06), (0, 0, 0.03)))
     if g.random() < 0.6:  # rounded rim
@@ -204,7 +241,10 @@ def _bed(g):
     L, W = g.uniform(1.9, 2.2), g.uniform(0.9, 1.9)
     hf = g.uniform(0.15, 0.35)  # frame height above floor
     mt = g.uniform(0.15, 0.28)
-    parts = [_box((L, W, 0.12), (0, 0, hf + 0.06)), _box((L * 0.98, W * 0.98, mt), (0, 0, hf + 0.12 + mt / 2))]
+    parts = [
+        _box((L, W, 0.12), (0, 0, hf + 0.06)),
+        _box((L * 0.98, W * 0.98, mt), (0, 0, hf + 0.12 + mt / 2)),
+    ]
     top = hf + 0.12 + mt
     hb = g.uniform(0.4, 0.9)
     parts.append(_box((0.07, W + 0.06, top + hb), (-L / 2 - 0.035, 0, (top + hb) / 2)))
@@ -215,7 +255,9 @@ def _bed(g):
     n_p = 1 if W < 1.3 else 2
     for k in range(n_p):
         y = 0 if n_p == 1 else (k - 0.5) * W / 2
-        parts.append(_sphere(1.0, (-L / 2 + 0.25, y, top + 0.06), scale=(0.18, min(0.3, W / 2.5), 0.07), subdiv=2))
+        parts.append(
+            _sphere(1.0, (-L / 2 + 0.25, y, top + 0.06), scale=(0.18, min(0.3, W / 2.5), 0.07), subdiv=2)
+        )
     if g.random() < 0.5:  # blanket fold
         parts.append(_box((L * 0.6, W * 1.0, 0.04), (L * 0.18, 0, top + 0.02)))
     return parts
@@ -245,8 +287,13 @@ def _bench(g):
 def _bookshelf(g):
     W, D, H = g.uniform(0.6, 1.4), g.uniform(0.25, 0.4), g.uniform(1.0, 2.2)
     t = 0.025
-    parts = [_box((t, D, H), (-W / 2, 0, H / 2)), _box((t, D, H), (W / 2, 0, H / 2)),
-             _box((W, D, t), (0, 0, H)), _box((W, D, t), (0, 0, 0.05)), _box((W, t, H), (0, D / 2, H / 2))]
+    parts = [
+        _box((t, D, H), (-W / 2, 0, H / 2)),
+        _box((t, D, H), (W / 2, 0, H / 2)),
+        _box((W, D, t), (0, 0, H)),
+        _box((W, D, t), (0, 0, 0.05)),
+        _box((W, t, H), (0, D / 2, H / 2)),
+    ]
     n = g.integers(2, 7)
     zs = np.linspace(0.05, H, n + 1)
     for z in zs[1:-1]:
@@ -296,22 +343,38 @@ def _car(g):
     clear = g.uniform(0.15, 0.3)
     bh = g.uniform(0.5, 0.75)
     nose = g.uniform(0.05, 0.2)
-    b = [(-L / 2, -W / 2, clear), (-L / 2, W / 2, clear), (L / 2, -W / 2, clear), (L / 2, W / 2, clear),
-         (-L / 2, -W / 2, clear + bh), (-L / 2, W / 2, clear + bh),
-         (L / 2 - nose * L * 0.4, -W / 2, clear + bh * 0.85), (L / 2 - nose * L * 0.4, W / 2, clear + bh * 0.85),
-         (L / 2, -W / 2, clear + bh * 0.5), (L / 2, W / 2, clear + bh * 0.5)]
+    b = [
+        (-L / 2, -W / 2, clear),
+        (-L / 2, W / 2, clear),
+        (L / 2, -W / 2, clear),
+        (L / 2, W / 2, clear),
+        (-L / 2, -W / 2, clear + bh),
+        (-L / 2, W / 2, clear + bh),
+        (L / 2 - nose * L * 0.4, -W / 2, clear + bh * 0.85),
+        (L / 2 - nose * L * 0.4, W / 2, clear + bh * 0.85),
+        (L / 2, -W / 2, clear + bh * 0.5),
+        (L / 2, W / 2, clear + bh * 0.5),
+    ]
     parts = [_hull(b)]
     ch = g.uniform(0.4, 0.55) * (1.25 if kind == "suv" else 1.0)
-    cl = L * {"sedan": g.uniform(0.4, 0.55), "suv": g.uniform(0.6, 0.75), "pickup": g.uniform(0.28, 0.35)}[kind]
+    cl = (
+        L
+        * {"sedan": g.uniform(0.4, 0.55), "suv": g.uniform(0.6, 0.75), "pickup": g.uniform(0.28, 0.35)}[kind]
+    )
     cx = {"sedan": -0.05 * L, "suv": -0.12 * L, "pickup": 0.05 * L}[kind]
     z0 = clear + bh
     wsl = cl * g.uniform(0.15, 0.3)
     cw = W * 0.9
-    c = [(cx - cl / 2, -cw / 2, z0 - 0.05), (cx - cl / 2, cw / 2, z0 - 0.05),
-         (cx + cl / 2, -cw / 2, z0 - 0.05), (cx + cl / 2, cw / 2, z0 - 0.05),
-         (cx - cl / 2 + (0.02 if kind != "sedan" else wsl * 0.8), -cw / 2 * 0.95, z0 + ch),
-         (cx - cl / 2 + (0.02 if kind != "sedan" else wsl * 0.8), cw / 2 * 0.95, z0 + ch),
-         (cx + cl / 2 - wsl, -cw / 2 * 0.95, z0 + ch), (cx + cl / 2 - wsl, cw / 2 * 0.95, z0 + ch)]
+    c = [
+        (cx - cl / 2, -cw / 2, z0 - 0.05),
+        (cx - cl / 2, cw / 2, z0 - 0.05),
+        (cx + cl / 2, -cw / 2, z0 - 0.05),
+        (cx + cl / 2, cw / 2, z0 - 0.05),
+        (cx - cl / 2 + (0.02 if kind != "sedan" else wsl * 0.8), -cw / 2 * 0.95, z0 + ch),
+        (cx - cl / 2 + (0.02 if kind != "sedan" else wsl * 0.8), cw / 2 * 0.95, z0 + ch),
+        (cx + cl / 2 - wsl, -cw / 2 * 0.95, z0 + ch),
+        (cx + cl / 2 - wsl, cw / 2 * 0.95, z0 + ch),
+    ]
     parts.append(_hull(c))
     if kind == "pickup":
         for s in (-1, 1):
@@ -366,8 +429,10 @@ def _cone(g):
     if kind == 0:
         return [_revolve([(0, 0), (R, 0), (0, H)], sections=32)]
     if kind == 1:  # traffic cone on a square base plate
-        return [_revolve([(0, 0.05), (R * 0.85, 0.05), (R * 0.12, H), (0, H)], sections=32),
-                _box((2.2 * R, 2.2 * R, 0.05), (0, 0, 0.025))]
+        return [
+            _revolve([(0, 0.05), (R * 0.85, 0.05), (R * 0.12, H), (0, H)], sections=32),
+            _box((2.2 * R, 2.2 * R, 0.05), (0, 0, 0.025)),
+        ]
     tip = g.uniform(0.05, 0.15) * R  # rounded tip
     return [_revolve([(0, 0), (R, 0), (tip, H - tip), (tip * 0.5, H - tip * 0.2), (0, H)], sections=32)]
 
@@ -460,7 +525,10 @@ def _door(g):
 def _dresser(g):
     W, D, H = g.uniform(0.9, 1.6), g.uniform(0.45, 0.55), g.uniform(0.7, 1.25)
     foot = g.uniform(0.04, 0.12)
-    parts = [_box((W, D, H - foot), (0, 0, foot + (H - foot) / 2)), _box((W + 0.04, D + 0.03, 0.03), (0, 0, H))]
+    parts = [
+        _box((W, D, H - foot), (0, 0, foot + (H - foot) / 2)),
+        _box((W + 0.04, D + 0.03, 0.03), (0, 0, H)),
+    ]
     parts += _legs4(W, D, foot, 0.025, 0.04, round_=False)
     rows, cols = g.integers(3, 6), g.integers(1, 4)
     dh = (H - foot - 0.04) / rows
@@ -485,8 +553,21 @@ def _flower_pot(g):
     r2 = r1 * g.uniform(1.1, 1.5)
     H = g.uniform(0.5, 0.9)
     t = 0.04
-    parts = [_revolve([(0, 0), (r1, 0), (r2, H), (r2 + 0.04, H), (r2 + 0.04, H + 0.06), (r2 - t, H + 0.06),
-                       (r1 - t, t), (0, t)], sections=28)]
+    parts = [
+        _revolve(
+            [
+                (0, 0),
+                (r1, 0),
+                (r2, H),
+                (r2 + 0.04, H),
+                (r2 + 0.04, H + 0.06),
+                (r2 - t, H + 0.06),
+                (r1 - t, t),
+                (0, t),
+            ],
+            sections=28,
+        )
+    ]
     parts.append(_cyl(r2 - t - 0.01, 0.02, (0, 0, H * 0.85), sections=24))  # soil
     nf = g.integers(0, 6)
     for _ in range(nf):  # a few flowers on thin stems
@@ -527,8 +608,10 @@ def _guitar(g):
     Rl = g.uniform(0.18, 0.22)
     Ru = Rl * g.uniform(0.7, 0.85)
     T = g.uniform(0.04, 0.06) if electric else g.uniform(0.09, 0.12)
-    parts = [_cyl(Rl, T, (0, 0, Rl), axis="y", sections=28), _cyl(Ru, T, (0, 0, 2 * Rl + Ru * 0.55), axis="y",
-                                                                        sections=28)]
+    parts = [
+        _cyl(Rl, T, (0, 0, Rl), axis="y", sections=28),
+        _cyl(Ru, T, (0, 0, 2 * Rl + Ru * 0.55), axis="y", sections=28),
+    ]
     parts.append(_cyl(Ru * 0.85, T, (0, 0, Rl + Ru * 0.4), axis="y", sections=28))  # waist fill
     if electric:  # a cutaway horn
         parts.append(_sphere(1.0, (Ru * 0.6, 0, 2 * Rl + Ru * 1.1), scale=(0.05, T / 2, 0.12), subdiv=1))
@@ -539,8 +622,15 @@ def _guitar(g):
     parts.append(_box((0.08, 0.025, hl), (0, -T / 4, top + nl + hl / 2 - 0.05)))
     for k in range(3):
         for s in (-1, 1):
-            parts.append(_cyl(0.008, 0.04, (s * 0.055, -T / 4, top + nl + hl * (0.25 + 0.25 * k) - 0.05),
-                              axis="x", sections=6))
+            parts.append(
+                _cyl(
+                    0.008,
+                    0.04,
+                    (s * 0.055, -T / 4, top + nl + hl * (0.25 + 0.25 * k) - 0.05),
+                    axis="x",
+                    sections=6,
+                )
+            )
     if not electric:
         parts.append(_cyl(Ru * 0.35, 0.005, (0, -T / 2, 2 * Rl + Ru * 0.1), axis="y", sections=20))
     parts.append(_box((0.12, 0.02, 0.03), (0, -T / 2, Rl * 0.6)))  # bridge
@@ -560,15 +650,27 @@ def _keyboard(g):
         for i in range(cols):
             if j == 0 and cols // 3 < i < 2 * cols // 3:
                 continue  # space bar below
-            parts.append(_box((kp * 0.85, kd * 0.85, 0.01), (-W * 0.475 + (i + 0.5) * kp, -D * 0.45 + (j + 0.5) * kd,
-                                                            0.023)))
-    parts.append(_box((kp * (cols // 3) * 0.95, kd * 0.85, 0.01), (-W * 0.475 + kp * cols / 2, -D * 0.45 + kd / 2,
-                                                                    0.023)))
+            parts.append(
+                _box(
+                    (kp * 0.85, kd * 0.85, 0.01),
+                    (-W * 0.475 + (i + 0.5) * kp, -D * 0.45 + (j + 0.5) * kd, 0.023),
+                )
+            )
+    parts.append(
+        _box(
+            (kp * (cols // 3) * 0.95, kd * 0.85, 0.01),
+            (-W * 0.475 + kp * cols / 2, -D * 0.45 + kd / 2, 0.023),
+        )
+    )
     if numpad:
         for j in range(rows - 1):
             for i in range(4):
-                parts.append(_box((kp * 0.85, kd * 0.85, 0.01), (W * 0.3 + (i + 0.5) * kp * 0.9,
-                                                                 -D * 0.45 + (j + 0.5) * kd, 0.023)))
+                parts.append(
+                    _box(
+                        (kp * 0.85, kd * 0.85, 0.01),
+                        (W * 0.3 + (i + 0.5) * kp * 0.9, -D * 0.45 + (j + 0.5) * kd, 0.023),
+                    )
+                )
     if g.random() < 0.3:  # wrist rest
         parts.append(_box((W, D * 0.3, 0.015), (0, -D * 0.65, 0.0075)))
     return parts
@@ -578,8 +680,11 @@ def _lamp(g):
     floor = g.random() < 0.4
     H = g.uniform(1.4, 1.8) if floor else g.uniform(0.4, 0.7)
     br = g.uniform(0.1, 0.2) * (1.3 if floor else 1.0)
-    parts = [_cyl(br, 0.03, (0, 0, 0.015), sections=24) if g.random() < 0.7 else _box((2 * br, 2 * br, 0.03),
-                                                                                       (0, 0, 0.015))]
+    parts = [
+        _cyl(br, 0.03, (0, 0, 0.015), sections=24)
+        if g.random() < 0.7
+        else _box((2 * br, 2 * br, 0.03), (0, 0, 0.015))
+    ]
     if g.random() < 0.6:  # straight stem, shade on top
         parts.append(_rod((0, 0, 0.03), (0, 0, H), 0.012 * (1.5 if floor else 1)))
         r_top = g.uniform(0.08, 0.16) * (1.4 if floor else 1.0)
@@ -644,9 +749,21 @@ def _monitor(g):
     lift = g.uniform(0.08, 0.18)
     parts = [_box((W, T, Hs), (0, 0, lift + Hs / 2))]
     if crt:
-        parts.append(_hull([(x, y, z) for x in (-W * 0.45, W * 0.45) for z in (lift + Hs * 0.05, lift + Hs * 0.95)
-                            for y in (T / 2,)] + [(x, W * 0.7, z) for x in (-W * 0.25, W * 0.25)
-                                                  for z in (lift + Hs * 0.25, lift + Hs * 0.75)]))
+        parts.append(
+            _hull(
+                [
+                    (x, y, z)
+                    for x in (-W * 0.45, W * 0.45)
+                    for z in (lift + Hs * 0.05, lift + Hs * 0.95)
+                    for y in (T / 2,)
+                ]
+                + [
+                    (x, W * 0.7, z)
+                    for x in (-W * 0.25, W * 0.25)
+                    for z in (lift + Hs * 0.25, lift + Hs * 0.75)
+                ]
+            )
+        )
     parts.append(_box((W * 0.94, 0.004, Hs * 0.9), (0, -T / 2, lift + Hs / 2)))  # screen glass
     parts.append(_box((0.06, 0.03, lift + Hs * 0.3), (0, T / 2 + 0.02, (lift + Hs * 0.3) / 2)))  # neck
     if g.random() < 0.5:
@@ -659,7 +776,10 @@ def _monitor(g):
 def _night_stand(g):
     W, D, H = g.uniform(0.4, 0.6), g.uniform(0.35, 0.45), g.uniform(0.5, 0.7)
     foot = g.uniform(0.04, 0.15)
-    parts = [_box((W, D, H - foot), (0, 0, foot + (H - foot) / 2)), _box((W + 0.03, D + 0.03, 0.025), (0, 0, H))]
+    parts = [
+        _box((W, D, H - foot), (0, 0, foot + (H - foot) / 2)),
+        _box((W + 0.03, D + 0.03, 0.025), (0, 0, H)),
+    ]
     parts += _legs4(W, D, foot, 0.02, 0.03, round_=g.random() < 0.5)
     nd = g.integers(1, 4)
     open_shelf = g.random() < 0.4
@@ -693,14 +813,21 @@ def _person(g):
         bend = g.uniform(0, 1.2)
         d2 = d1 / np.linalg.norm(d1) + np.array([np.sin(bend), 0, 0])
         wr = el + 0.27 * s * d2 / np.linalg.norm(d2)
-        parts += [_rod(sh, el, 0.045 * s), _rod(el, wr, 0.038 * s), _sphere(0.05 * s, wr, subdiv=1),
-                  _sphere(0.05 * s, sh, subdiv=1)]
+        parts += [
+            _rod(sh, el, 0.045 * s),
+            _rod(el, wr, 0.038 * s),
+            _sphere(0.05 * s, wr, subdiv=1),
+            _sphere(0.05 * s, sh, subdiv=1),
+        ]
         hip = np.array([0, side * 0.09 * s, hip_z])
         stride = g.uniform(-0.35, 0.35) * side
         kn = hip + 0.45 * s * np.array([np.sin(stride), side * 0.03, -np.cos(stride)])
         an = kn + 0.43 * s * np.array([np.sin(stride * 0.3) - g.uniform(0, 0.2), 0, -1])
-        parts += [_rod(hip, kn, 0.07 * s), _rod(kn, an, 0.055 * s),
-                  _box((0.24 * s, 0.09 * s, 0.07 * s), (an[0] + 0.07 * s, an[1], max(an[2] - 0.03 * s, 0.035 * s)))]
+        parts += [
+            _rod(hip, kn, 0.07 * s),
+            _rod(kn, an, 0.055 * s),
+            _box((0.24 * s, 0.09 * s, 0.07 * s), (an[0] + 0.07 * s, an[1], max(an[2] - 0.03 * s, 0.035 * s))),
+        ]
     return parts
 
 
@@ -724,7 +851,7 @@ def _piano(g):
         lid.apply_transform(_rot(-g.uniform(0.3, 0.7), [0, 1, 0], point=(-W / 2, 0, 0)))
         lid.apply_translation((0, 0, zb + tb))
         parts.append(lid)
-        for (x, y) in [(-W / 2 + 0.1, 0.15), (W / 2 - 0.1, 0.15), (-W * 0.1, L * 0.85)]:
+        for x, y in [(-W / 2 + 0.1, 0.15), (W / 2 - 0.1, 0.15), (-W * 0.1, L * 0.85)]:
             parts.append(_box((0.08, 0.08, zb), (x, y, zb / 2)))
         kz = zb + 0.1
         kd = 0.2
@@ -734,7 +861,9 @@ def _piano(g):
     for i in range(n_white):
         parts.append(_box((kw * 0.92, kd, 0.02), (-W / 2 + 0.075 + (i + 0.5) * kw, ky, kz + 0.05)))
         if i % 7 not in (2, 6):
-            parts.append(_box((kw * 0.5, kd * 0.6, 0.02), (-W / 2 + 0.075 + (i + 1) * kw, ky + kd * 0.2, kz + 0.07)))
+            parts.append(
+                _box((kw * 0.5, kd * 0.6, 0.02), (-W / 2 + 0.075 + (i + 1) * kw, ky + kd * 0.2, kz + 0.07))
+            )
     return parts
 
 
@@ -777,7 +906,9 @@ def _radio(g):
     if g.random() < 0.7:  # antenna
         a = g.uniform(0.0, 0.8)
         La = g.uniform(0.25, 0.5)
-        parts.append(_rod((W * 0.4, 0, H), (W * 0.4 + La * np.sin(a), 0, H + La * np.cos(a)), 0.005, sections=6))
+        parts.append(
+            _rod((W * 0.4, 0, H), (W * 0.4 + La * np.sin(a), 0, H + La * np.cos(a)), 0.005, sections=6)
+        )
     return parts
 
 
@@ -788,9 +919,16 @@ def _range_hood(g):
     ch = g.uniform(0.4, 0.8)
     rim = g.uniform(0.03, 0.07)
     parts = [_box((W, D, rim), (0, 0, rim / 2))]
-    parts.append(_hull([(sx * W / 2, sy * D / 2, rim) for sx in (-1, 1) for sy in (-1, 1)]
-                       + [(sx * cw / 2, D / 2 - cd + sy * 0 + (sy + 1) * cd / 2, rim + hh) for sx in (-1, 1)
-                          for sy in (-1, 1)]))
+    parts.append(
+        _hull(
+            [(sx * W / 2, sy * D / 2, rim) for sx in (-1, 1) for sy in (-1, 1)]
+            + [
+                (sx * cw / 2, D / 2 - cd + sy * 0 + (sy + 1) * cd / 2, rim + hh)
+                for sx in (-1, 1)
+                for sy in (-1, 1)
+            ]
+        )
+    )
     parts.append(_box((cw, cd, ch), (0, D / 2 - cd / 2, rim + hh + ch / 2)))
     if g.random() < 0.5:  # control buttons on the front rim
         parts += [_box((0.02, 0.01, 0.015), (x, -D / 2 - 0.005, rim / 2)) for x in np.linspace(-0.1, 0.1, 4)]
@@ -816,15 +954,20 @@ def _sink(g):
         parts.append(_revolve([(0, 0), (0.15, 0), (0.08, 0.1), (0, 0.1)], sections=16))
     elif g.random() < 0.5:  # vanity cabinet with two doors
         parts.append(_box((W * 0.95, D * 0.9, H - dep - 0.02), (0, 0.02, (H - dep - 0.02) / 2)))
-        parts += [_box((W * 0.45, 0.02, (H - dep) * 0.8), (s * W * 0.24, -D * 0.43, (H - dep) * 0.45))
-                  for s in (-1, 1)]
+        parts += [
+            _box((W * 0.45, 0.02, (H - dep) * 0.8), (s * W * 0.24, -D * 0.43, (H - dep) * 0.45))
+            for s in (-1, 1)
+        ]
     else:  # wall-hung: a drain pipe only
         parts.append(_rod((0, 0, H - dep), (0, 0, H - dep - 0.25), 0.025))
         parts.append(_rod((0, 0, H - dep - 0.25), (0, D / 2, H - dep - 0.25), 0.025))
     fz = H + 0.02
     fy = D / 2 - 0.06
     fh = g.uniform(0.12, 0.25)
-    parts += [_rod((0, fy, fz), (0, fy, fz + fh), 0.015), _rod((0, fy, fz + fh), (0, fy - 0.12, fz + fh * 0.9), 0.013)]
+    parts += [
+        _rod((0, fy, fz), (0, fy, fz + fh), 0.015),
+        _rod((0, fy, fz + fh), (0, fy - 0.12, fz + fh * 0.9), 0.013),
+    ]
     parts += [_cyl(0.02, 0.04, (s * 0.1, fy, fz + 0.02), sections=10) for s in (-1, 1)]
     return parts
 
@@ -844,7 +987,9 @@ def _sofa(g):
         if g.random() < 0.6:
             parts.append(_box((cw * 0.95, 0.16, bh * 0.75), (x, D * 0.3, sh + bh * 0.37)))
     parts.append(_box((W, D * 0.2, sh + bh - leg), (0, D * 0.4, leg + (sh + bh - leg) / 2)))  # back
-    parts += [_box((aw, D, sh + ah - leg), (s * (W / 2 - aw / 2), 0, leg + (sh + ah - leg) / 2)) for s in (-1, 1)]
+    parts += [
+        _box((aw, D, sh + ah - leg), (s * (W / 2 - aw / 2), 0, leg + (sh + ah - leg) / 2)) for s in (-1, 1)
+    ]
     if g.random() < 0.25:  # chaise: L shape
         cl = g.uniform(0.6, 0.9)
         parts.append(_box((W * 0.35, cl, sh - leg), (W * 0.32, -D / 2 - cl / 2, leg + (sh - leg) / 2)))
@@ -868,11 +1013,13 @@ def _stairs(g):
             st.apply_translation((n * run / 2, s * W / 2, n * rise / 2 - 0.06))
             parts.append(st)
     if g.random() < 0.6:  # handrail on one or both sides
-        for s in ((-1, 1) if g.random() < 0.5 else (1,)):
+        for s in (-1, 1) if g.random() < 0.5 else (1,):
             posts = [((k + 0.5) * run, s * W / 2, rise * (k + 1)) for k in range(0, n, max(1, n // 4))]
             for p in posts:
                 parts.append(_rod(p, (p[0], p[1], p[2] + 0.9), 0.02))
-            parts.append(_rod((0.5 * run, s * W / 2, rise + 0.9), ((n - 0.5) * run, s * W / 2, rise * n + 0.9), 0.025))
+            parts.append(
+                _rod((0.5 * run, s * W / 2, rise + 0.9), ((n - 0.5) * run, s * W / 2, rise * n + 0.9), 0.025)
+            )
     return parts
 
 
@@ -915,13 +1062,18 @@ def _table(g):
     parts = [top]
     if g.random() < 0.65:
         inset = 0.08 if shape == "rect" else 0.22 * W
-        di = (D if shape == "rect" else D * 0.6)
-        wi = (W if shape == "rect" else W * 0.6)
-        parts += _legs4(wi, di, H - tt, g.uniform(0.02, 0.04), inset if shape == "rect" else 0.04,
-                        round_=g.random() < 0.5)
+        di = D if shape == "rect" else D * 0.6
+        wi = W if shape == "rect" else W * 0.6
+        parts += _legs4(
+            wi, di, H - tt, g.uniform(0.02, 0.04), inset if shape == "rect" else 0.04, round_=g.random() < 0.5
+        )
         if shape == "rect" and g.random() < 0.6:  # apron
-            parts += [_box((W - 2 * inset, 0.02, 0.08), (0, s * (D / 2 - inset), H - tt - 0.04)) for s in (-1, 1)]
-            parts += [_box((0.02, D - 2 * inset, 0.08), (s * (W / 2 - inset), 0, H - tt - 0.04)) for s in (-1, 1)]
+            parts += [
+                _box((W - 2 * inset, 0.02, 0.08), (0, s * (D / 2 - inset), H - tt - 0.04)) for s in (-1, 1)
+            ]
+            parts += [
+                _box((0.02, D - 2 * inset, 0.08), (s * (W / 2 - inset), 0, H - tt - 0.04)) for s in (-1, 1)
+            ]
     else:  # central pedestal with a foot
         parts.append(_rod((0, 0, 0.04), (0, 0, H - tt), g.uniform(0.04, 0.08)))
         if g.random() < 0.5:
@@ -938,21 +1090,43 @@ def _tent(g):
     W, L = g.uniform(1.2, 2.5), g.uniform(1.5, 3.0)
     H = g.uniform(0.9, 1.8)
     if kind == 0:  # A-frame ridge tent
-        parts = [_hull([(-L / 2, -W / 2, 0), (-L / 2, W / 2, 0), (L / 2, -W / 2, 0), (L / 2, W / 2, 0),
-                        (-L / 2, 0, H), (L / 2, 0, H)])]
+        parts = [
+            _hull(
+                [
+                    (-L / 2, -W / 2, 0),
+                    (-L / 2, W / 2, 0),
+                    (L / 2, -W / 2, 0),
+                    (L / 2, W / 2, 0),
+                    (-L / 2, 0, H),
+                    (L / 2, 0, H),
+                ]
+            )
+        ]
         parts += [_rod((x, 0, H), (x, 0, H + 0.1), 0.015) for x in (-L / 2, L / 2)]
     elif kind == 1:  # dome
         R = W / 2 * 1.1
         th = np.linspace(0, np.pi / 2, 7)
-        parts = [_revolve([(R * np.sin(a), H * np.cos(a)) for a in th[::-1]] + [(0, 0)], sections=g.integers(5, 9))]
+        parts = [
+            _revolve([(R * np.sin(a), H * np.cos(a)) for a in th[::-1]] + [(0, 0)], sections=g.integers(5, 9))
+        ]
         parts[0].apply_scale((L / W, 1, 1))
     else:  # pyramid tent
         ns = g.integers(4, 7)
-        base = [(W / 2 * np.cos(2 * np.pi * k / ns), W / 2 * np.sin(2 * np.pi * k / ns), 0) for k in range(ns)]
+        base = [
+            (W / 2 * np.cos(2 * np.pi * k / ns), W / 2 * np.sin(2 * np.pi * k / ns), 0) for k in range(ns)
+        ]
         parts = [_hull(base + [(0, 0, H * 1.2)])]
     if kind == 0 and g.random() < 0.5:  # open door flap on the front
-        parts.append(_hull([(L / 2, -W * 0.3, 0), (L / 2, 0, H * 0.6), (L / 2 + 0.4, -W * 0.1, 0),
-                            (L / 2 + 0.02, -W * 0.3, 0.02)]))
+        parts.append(
+            _hull(
+                [
+                    (L / 2, -W * 0.3, 0),
+                    (L / 2, 0, H * 0.6),
+                    (L / 2 + 0.4, -W * 0.1, 0),
+                    (L / 2 + 0.02, -W * 0.3, 0.02),
+                ]
+            )
+        )
     return parts
 
 
@@ -960,10 +1134,15 @@ def _toilet(g):
     bl, bw = g.uniform(0.55, 0.7), g.uniform(0.36, 0.42)
     H = g.uniform(0.38, 0.45)
     th = np.linspace(0, np.pi / 2, 8)
-    bowl = _revolve([(0.5 * np.sin(a), H - 0.18 * np.cos(a)) for a in th] + [(0.44, H), (0.3, H - 0.2)],
-                    sections=24, scale=(bl, bw, 1))
+    bowl = _revolve(
+        [(0.5 * np.sin(a), H - 0.18 * np.cos(a)) for a in th] + [(0.44, H), (0.3, H - 0.2)],
+        sections=24,
+        scale=(bl, bw, 1),
+    )
     parts = [bowl]
-    parts.append(_revolve([(0, 0), (0.16, 0), (0.14, H - 0.15), (0, H - 0.15)], sections=20, scale=(1.4, 1, 1)))
+    parts.append(
+        _revolve([(0, 0), (0.16, 0), (0.14, H - 0.15), (0, H - 0.15)], sections=20, scale=(1.4, 1, 1))
+    )
     seat = _torus(0.4, 0.06, (0, 0, H + 0.01))
     seat.apply_scale((bl, bw, 0.5))
     seat.apply_translation((0, 0, H * 0.5))
@@ -982,9 +1161,13 @@ def _tv_stand(g):
     W, H, D = g.uniform(1.2, 2.2), g.uniform(0.35, 0.6), g.uniform(0.35, 0.5)
     t = 0.03
     foot = g.uniform(0.0, 0.12)
-    parts = [_box((W, D, t), (0, 0, foot + H)), _box((W, D, t), (0, 0, foot + t / 2)),
-             _box((t, D, H), (-W / 2, 0, foot + H / 2)), _box((t, D, H), (W / 2, 0, foot + H / 2)),
-             _box((W, t, H), (0, D / 2, foot + H / 2))]
+    parts = [
+        _box((W, D, t), (0, 0, foot + H)),
+        _box((W, D, t), (0, 0, foot + t / 2)),
+        _box((t, D, H), (-W / 2, 0, foot + H / 2)),
+        _box((t, D, H), (W / 2, 0, foot + H / 2)),
+        _box((W, t, H), (0, D / 2, foot + H / 2)),
+    ]
     if foot > 0.03:
         parts += _legs4(W, D, foot, 0.02, 0.05, round_=g.random() < 0.5)
     nc = g.integers(2, 5)
@@ -1003,9 +1186,12 @@ def _vase(g):
     H = g.uniform(0.8, 1.6)
     R0 = g.uniform(0.15, 0.3)
     zs = np.linspace(0, H, 16)
-    r = R0 * (1 + g.uniform(0.2, 0.9) * np.exp(-((zs / H - g.uniform(0.25, 0.6)) ** 2) / 0.04)
-              - g.uniform(0.0, 0.5) * np.exp(-((zs / H - g.uniform(0.7, 0.85)) ** 2) / 0.01)
-              + g.uniform(0.0, 0.6) * (zs / H) ** 4)
+    r = R0 * (
+        1
+        + g.uniform(0.2, 0.9) * np.exp(-((zs / H - g.uniform(0.25, 0.6)) ** 2) / 0.04)
+        - g.uniform(0.0, 0.5) * np.exp(-((zs / H - g.uniform(0.7, 0.85)) ** 2) / 0.01)
+        + g.uniform(0.0, 0.6) * (zs / H) ** 4
+    )
     r = np.maximum(r, 0.05)
     t = 0.02
     prof = [(0, 0)] + list(zip(r, zs)) + [(ri - t, z) for ri, z in zip(r[::-1], zs[::-1])][:-1] + [(0, t)]
@@ -1033,7 +1219,9 @@ def _wardrobe(g):
         x = -W / 2 + (i + 0.5) * dw
         parts.append(_box((dw * 0.96, 0.02, H - z0 - 0.02), (x, -D / 2 - 0.01, z0 + (H - z0) / 2)))
         hx = x + (dw * 0.38 if i % 2 == 0 else -dw * 0.38)
-        parts.append(_rod((hx, -D / 2 - 0.04, z0 + (H - z0) * 0.45), (hx, -D / 2 - 0.04, z0 + (H - z0) * 0.6), 0.01))
+        parts.append(
+            _rod((hx, -D / 2 - 0.04, z0 + (H - z0) * 0.45), (hx, -D / 2 - 0.04, z0 + (H - z0) * 0.6), 0.01)
+        )
     if drawers:
         for i in range(2):
             parts.append(_box((W / 2 * 0.96, 0.02, 0.25), ((i - 0.5) * W / 2, -D / 2 - 0.01, foot + 0.14)))
@@ -1105,13 +1293,23 @@ def _generate_category(args):
         if n:
             out[split] = tuple(np.stack(a) for a in zip(*shapes))
         else:
-            out[split] = (np.zeros((0, num_points, 3), np.float32), np.zeros((0, num_points, 3), np.float32),
-                          np.zeros((0, num_points), np.int32))
+            out[split] = (
+                np.zeros((0, num_points, 3), np.float32),
+                np.zeros((0, num_points, 3), np.float32),
+                np.zeros((0, num_points), np.int32),
+            )
     return label, out
 
 
-def generate_synthshapes40(root, n_train: int = 100, n_test: int = 25, seed: int = 0, num_points: int = 2048,
-                           workers: int | None = None, categories=None) -> str:
+def generate_synthshapes40(
+    root,
+    n_train: int = 100,
+    n_test: int = 25,
+    seed: int = 0,
+    num_points: int = 2048,
+    workers: int | None = None,
+    categories=None,
+) -> str:
     """Write SynthShapes40 into `root` in the `modelnet40_ply_hdf5_2048` layout; returns `root`.
 
     n_train / n_test shapes per category; every shape depends only on (seed, split, label, index), so
@@ -1135,7 +1333,7 @@ def generate_synthshapes40(root, n_train: int = 100, n_test: int = 25, seed: int
         order = rng.permutation(len(data))  # the public files are shuffled across categories too
         names = []
         for k, start in enumerate(range(0, max(len(order), 1), SHAPES_PER_FILE)):
-            idx = order[start:start + SHAPES_PER_FILE]
+            idx = order[start : start + SHAPES_PER_FILE]
             name = f"ply_data_{split}{k}.h5"
             with h5py.File(os.path.join(root, name), "w") as f:
                 f.create_dataset("data", data=data[idx])

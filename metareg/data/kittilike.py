@@ -1,0 +1,137 @@
+"""KITTI-like: a rotating multi-beam LiDAR over a street scene, written as FlowNet3D's kitti_rm_ground npz.
+
+Sensor coordinates as in the public KITTI scene-flow npz: x right, y up, z forward; the sensor is
+1.73 m above the road (KITTI's Velodyne height). A scene is a road plane, buildings along both sides,
+parked cars, trees / poles (static) and moving cars (each with its own velocity and yaw), while the
+ego vehicle drives forward between the two sweeps (10 Hz). The LiDAR has `beams` lasers spread
+over +2 .. -24.8 degrees elevation (HDL-64E) sweeping the front 90 degrees (the camera's field of view,
+as in KITTI's scene-flow annotation), with a random azimuth offset per sweep, so the two frames share
+no points. Ground hits are removed (exactly, by object, as a perfect "rm_ground"), depth is capped at
+35 m, and gt is the flow of every frame-1 point (all valid: KITTI's npz has no mask).
+
+Files: root/000000.npz ... with pos1 (N1, 3), pos2 (N2, 3), gt (N1, 3) float32 (N varies per scene).
+Default 200 'train' + 50 'test' scenes go to root/train and root/test.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from .flyingshapes import TwoFrameScene, apply, box_part, quad, render_two_frames, rigid, synth_object_parts
+from .synthshapes import MODELNET40_CATEGORIES
+
+SENSOR_HEIGHT = 1.73
+
+
+def _yaw(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def _car_parts(rng, length):
+    """A SynthShapes car (built z-up, x forward) turned to this frame: y up, z forward, length `length`."""
+    parts, _ = synth_object_parts(rng, 1.0, label=MODELNET40_CATEGORIES.index("car"))
+    # z-up x-forward -> y-up z-forward: (x, y, z) -> (-y, z, x)
+    R = np.array([[0.0, -1, 0], [0, 0, 1], [1, 0, 0]])
+    parts = [(v @ R.T, f) for v, f in parts]
+    allv = np.concatenate([v for v, _ in parts])
+    s = length / (allv[:, 2].max() - allv[:, 2].min())
+    lo = allv.min(0)
+    return [((v - [0, lo[1], 0]) * s, f) for v, f in parts]  # wheels on y = 0
+
+
+def make_kittilike_scene(
+    rng: np.random.Generator, beams: int = 64, azimuth_step_deg: float = 0.17, max_depth: float = 35.0
+) -> dict:
+    """One KITTI-like frame pair: {'pos1': (N1, 3), 'pos2': (N2, 3), 'gt': (N1, 3)} float32."""
+    ego = rng.uniform(0.0, 1.4)  # metres driven between sweeps
+    E = rigid(_yaw(rng.uniform(-0.02, 0.02)), (rng.normal(0, 0.03), 0.0, ego))
+    scene = TwoFrameScene(E)
+    I4 = np.eye(4)
+    g = -SENSOR_HEIGHT
+    scene.add(
+        [quad((-60, g, -10), (60, g, -10), (60, g, 90), (-60, g, 90))], I4, (0.3, 0.3, 0.3), 1.0
+    )  # road
+    road_w = rng.uniform(6, 10)
+    for side in (-1, 1):  # building fronts
+        z = -5.0
+        while z < 70:
+            L, D, Hb = rng.uniform(6, 20), rng.uniform(5, 12), rng.uniform(4, 15)
+            x0 = side * (road_w + rng.uniform(2, 5))
+            lo = (min(x0, x0 + side * D), g, z)
+            hi = (max(x0, x0 + side * D), g + Hb, z + L)
+            scene.add([box_part(lo, hi)], I4, (0.5, 0.5, 0.5), 1.0)
+            z += L + rng.uniform(0, 6)
+        for z in np.sort(rng.uniform(0, 60, rng.integers(2, 7))):  # trees and poles on the pavement
+            x = side * (road_w + rng.uniform(0.5, 1.5))
+            hgt = rng.uniform(3, 7)
+            parts = [box_part((x - 0.15, g, z - 0.15), (x + 0.15, g + hgt, z + 0.15))]
+            if rng.random() < 0.6:
+                r = rng.uniform(1, 2.2)
+                parts.append(box_part((x - r, g + hgt, z - r), (x + r, g + hgt + 1.5 * r, z + r)))  # crown
+            scene.add(parts, I4, (0.4, 0.5, 0.3), 1.0)
+        for z in rng.uniform(2, 45, rng.integers(0, 5)):  # parked cars
+            parts = _car_parts(rng, rng.uniform(3.8, 4.8))
+            T = rigid(_yaw(rng.normal(0, 0.05)), (side * (road_w - 1.2), g, z))
+            scene.add([(apply(T, v), f) for v, f in parts], I4, (0.6, 0.2, 0.2), 1.0)
+    lanes = [-road_w / 2, -road_w / 4, road_w / 4, road_w / 2 - 0.8]
+    for _ in range(rng.integers(1, 6)):  # moving cars
+        x = rng.choice(lanes) + rng.normal(0, 0.3)
+        z = rng.uniform(3, 40)
+        if abs(x) < 1.5 and z < 8:
+            z += 8  # keep clear of the ego vehicle
+        heading = np.pi if x < 0 and rng.random() < 0.7 else 0.0  # oncoming traffic on the left
+        parts = _car_parts(rng, rng.uniform(3.8, 4.8))
+        T = rigid(_yaw(heading + rng.normal(0, 0.05)), (x, g, z))
+        parts = [(apply(T, v), f) for v, f in parts]
+        speed = rng.uniform(0.0, 1.8)  # metres per 0.1 s
+        dyaw = rng.normal(0, 0.03)
+        fwd = T[:3, :3] @ np.array([0, 0, 1.0])
+        c = np.array([x, g, z])
+        M = rigid(np.eye(3), c + speed * fwd) @ rigid(_yaw(dyaw), np.zeros(3)) @ rigid(np.eye(3), -c)
+        scene.add(parts, M, (0.2, 0.3, 0.7), 1.0)
+
+    elev = np.deg2rad(np.linspace(2.0, -24.8, beams))
+
+    def rays(r, n):
+        az = np.deg2rad(np.arange(-45.0, 45.0, azimuth_step_deg) + r.uniform(0, azimuth_step_deg))
+        A, El = np.meshgrid(az, elev + np.deg2rad(r.normal(0, 0.02, beams)))
+        return np.stack([np.cos(El) * np.sin(A), np.sin(El), np.cos(El) * np.cos(A)], -1).reshape(-1, 3)
+
+    def keep(p, o):
+        return (o != 0) & (p[:, 2] < max_depth)  # object 0 is the road: remove the ground
+
+    def in_view(q):
+        return np.ones(len(q), bool)
+
+    # rays() ignores its count: a sweep is the full beam x azimuth pattern; num_points None keeps every hit
+    p1, _, p2, _, _, flow, _ = render_two_frames(
+        scene, rays, keep, in_view, None, rng, max_range=max_depth * 1.5, n_rays=0
+    )
+    return {"pos1": p1.astype(np.float32), "pos2": p2.astype(np.float32), "gt": flow.astype(np.float32)}
+
+
+def _write_scene(args):
+    path, seed_seq, beams = args
+    np.savez(path, **make_kittilike_scene(np.random.default_rng(seed_seq), beams=beams))
+    return path
+
+
+def generate_kittilike(
+    root, n_train: int = 200, n_test: int = 50, seed: int = 0, beams: int = 64, workers: int | None = None
+) -> str:
+    """Write KITTI-like scenes to root/train/*.npz and root/test/*.npz; returns `root`."""
+    jobs = []
+    for sid, (split, n) in enumerate((("train", n_train), ("test", n_test))):
+        os.makedirs(os.path.join(root, split), exist_ok=True)
+        jobs += [(os.path.join(root, split, f"{i:06d}.npz"), [seed, sid, i], beams) for i in range(n)]
+    workers = workers if workers is not None else min(len(jobs), os.cpu_count() or 1)
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as ex:
+            list(ex.map(_write_scene, jobs, chunksize=4))
+    else:
+        list(map(_write_scene, jobs))
+    return str(root)
