@@ -1,0 +1,81 @@
+"""Generate the embedded synthetic datasets (no download needed).
+
+    python data_scripts/generate_synthetic.py [--root data] [--only synthshapes40,flyingshapes3d,kittilike]
+        [--shapes-train 100 --shapes-test 25] [--scenes-train 200 --scenes-test 50]
+        [--lidar-train 200 --lidar-test 50] [--seed 0] [--workers N] [--pictures]
+
+Writes data/synthshapes40 (modelnet40_ply_hdf5_2048 layout), data/flyingshapes3d (FlowNet3D npz,
+TRAIN_* / TEST_*) and data/kittilike/{train,test} (kitti_rm_ground npz). --pictures also renders a
+category grid and one scene-flow picture per scene set next to the data.
+"""
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+from metareg.data.flyingshapes import generate_flyingshapes3d
+from metareg.data.kittilike import generate_kittilike
+from metareg.data.synthshapes import generate_synthshapes40
+
+ALL = ("synthshapes40", "flyingshapes3d", "kittilike")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--root", default="data")
+    p.add_argument("--only", default=",".join(ALL), help="comma-separated subset of " + ", ".join(ALL))
+    p.add_argument("--shapes-train", type=int, default=100, help="SynthShapes40 train shapes per category")
+    p.add_argument("--shapes-test", type=int, default=25, help="SynthShapes40 test shapes per category")
+    p.add_argument("--scenes-train", type=int, default=200)
+    p.add_argument("--scenes-test", type=int, default=50)
+    p.add_argument("--lidar-train", type=int, default=200)
+    p.add_argument("--lidar-test", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--pictures", action="store_true")
+    a = p.parse_args(argv)
+    which = [w.strip() for w in a.only.split(",") if w.strip()]
+    unknown = set(which) - set(ALL)
+    if unknown:
+        p.error(f"unknown dataset(s) {sorted(unknown)}; choose from {', '.join(ALL)}")
+    for name in which:
+        out = os.path.join(a.root, name)
+        t0 = time.time()
+        if name == "synthshapes40":
+            generate_synthshapes40(out, a.shapes_train, a.shapes_test, seed=a.seed, workers=a.workers)
+            use = f"ModelNet40H5('{out}', 'train') / modelnet40_pairs('{out}', setting='unseen')"
+        elif name == "flyingshapes3d":
+            generate_flyingshapes3d(out, a.scenes_train, a.scenes_test, seed=a.seed, workers=a.workers)
+            use = f"FlyingThings3DNpz('{out}', 'train')"
+        else:
+            generate_kittilike(out, a.lidar_train, a.lidar_test, seed=a.seed, workers=a.workers)
+            use = f"KITTISceneFlowNpz('{os.path.join(out, 'test')}')"
+        print(f"{name}: wrote {out} in {time.time() - t0:.1f} s; load with metareg.data.{use}")
+        if a.pictures:
+            from metareg.data.pictures import render_category_grid, render_scene_flow
+
+            if name == "synthshapes40":
+                print(
+                    "  picture:",
+                    render_category_grid(out, os.path.join(out, "categories.png"), per_category=4),
+                )
+            else:
+                f = sorted(os.path.join(d, x) for d, _, fs in os.walk(out) for x in fs if x.endswith(".npz"))[
+                    0
+                ]
+                z = np.load(f)
+                p1, p2, fl = (
+                    (z["points1"], z["points2"], z["flow"])
+                    if "points1" in z
+                    else (z["pos1"], z["pos2"], z["gt"])
+                )
+                up = "-y" if name == "flyingshapes3d" else "y"
+                print("  picture:", render_scene_flow(p1, p2, fl, os.path.join(out, "scene_flow.png"), up=up))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
