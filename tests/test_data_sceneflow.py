@@ -1,0 +1,207 @@
+"""Scene-flow loaders (FlowNet3D FlyingThings3D npz, HPLFlowNet folders, KITTI npz) and the synthetic sets."""
+
+import os
+import warnings
+import zlib
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+from metareg.data import FlyingThings3DNpz, HPLFlowNetFolders, KITTISceneFlowNpz
+from metareg.data.flyingshapes import generate_flyingshapes3d
+from metareg.data.kittilike import generate_kittilike, make_kittilike_scene
+from metareg.data.pictures import render_scene_flow
+
+
+def _ft3d(path, n=8192, nan=False, **override):
+    rng = np.random.default_rng(zlib.crc32(str(path).encode()))
+    p1 = rng.normal(size=(n, 3)).astype(np.float32)
+    z = {
+        "points1": p1,
+        "points2": rng.normal(size=(n, 3)).astype(np.float32),
+        "color1": rng.random((n, 3)).astype(np.float32),
+        "color2": rng.random((n, 3)).astype(np.float32),
+        "flow": 2 * p1,
+        "valid_mask1": p1[:, 0] > 0,
+    }
+    if nan:
+        z["points1"][5, 1] = np.nan
+    z.update(override)
+    np.savez(path, **{k: v for k, v in z.items() if v is not None})
+
+
+def test_flyingthings3d_train_and_test_sampling(tmp_path):
+    for name in ("TRAIN_A_0000_left_0006-0", "TRAIN_B_0001_left_0007-0", "TEST_A_0000_left_0006-0"):
+        _ft3d(tmp_path / f"{name}.npz")
+    train, test = FlyingThings3DNpz(tmp_path, "train"), FlyingThings3DNpz(tmp_path, "test")
+    assert len(train) == 2 and len(test) == 1
+    it = train[0]
+    assert set(it) == {"source", "target", "flow", "mask", "source_color", "target_color"}
+    for k, shape in (
+        ("source", (2048, 3)),
+        ("target", (2048, 3)),
+        ("flow", (2048, 3)),
+        ("source_color", (2048, 3)),
+    ):
+        assert it[k].shape == shape and it[k].dtype == torch.float32
+    assert it["mask"].dtype == torch.bool
+    # flow and mask follow the sampled source points
+    torch.testing.assert_close(it["flow"], 2 * it["source"])
+    assert torch.equal(it["mask"], it["source"][:, 0] > 0)
+    assert not torch.equal(train[0]["source"], train[0]["source"])  # random every access
+    z = np.load(tmp_path / "TEST_A_0000_left_0006-0.npz")
+    t = test[0]
+    np.testing.assert_array_equal(t["source"].numpy(), z["points1"][:2048])  # the first 2048
+    np.testing.assert_array_equal(t["target"].numpy(), z["points2"][:2048])
+
+
+def test_flyingthings3d_skips_nan_files_with_a_warning(tmp_path):
+    _ft3d(tmp_path / "TRAIN_good.npz")
+    _ft3d(tmp_path / "TRAIN_C_0140_left_0006-0.npz", nan=True)
+    with pytest.warns(UserWarning, match="TRAIN_C_0140_left_0006-0.npz"):
+        ds = FlyingThings3DNpz(tmp_path, "train")
+    assert len(ds) == 1 and ds.files[0].endswith("TRAIN_good.npz")
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ({"valid_mask1": None}, "missing key"),
+        ({"points2": np.zeros((8192, 2), np.float32)}, r"points2.*shape \(N, 3\)"),
+        ({"points1": np.zeros((8192, 3), np.int64)}, "floating-point"),
+        ({"points1": np.zeros((0, 3), np.float32)}, "empty cloud"),
+        ({"flow": np.zeros((100, 3), np.float32)}, "flow"),
+        ({"valid_mask1": np.ones(7, bool)}, "valid_mask1"),
+    ],
+)
+def test_flyingthings3d_bad_files_name_the_file(tmp_path, override, message):
+    _ft3d(tmp_path / "TRAIN_bad.npz", **override)
+    with pytest.raises(ValueError, match=message) as e:
+        FlyingThings3DNpz(tmp_path, "train")
+    assert "TRAIN_bad.npz" in str(e.value)
+
+
+def test_corrupt_npz_and_missing_folder(tmp_path):
+    (tmp_path / "TEST_x.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ValueError, match="TEST_x.npz.*not a readable .npz"):
+        FlyingThings3DNpz(tmp_path, "test")
+    with pytest.raises(FileNotFoundError, match="missing_dir"):
+        FlyingThings3DNpz(tmp_path / "missing_dir")
+    with pytest.raises(FileNotFoundError, match="TRAIN_"):
+        FlyingThings3DNpz(tmp_path, "train")
+
+
+def test_hplflownet_folders(tmp_path):
+    rng = np.random.default_rng(0)
+    for i in range(2):
+        d = tmp_path / "train" / f"{i:07d}"
+        os.makedirs(d)
+        pc1 = rng.uniform(0, 40, (3000, 3)).astype(np.float32)
+        np.save(d / "pc1.npy", pc1)
+        np.save(d / "pc2.npy", pc1 + [0.1, 0.2, 0.3])
+    ds = HPLFlowNetFolders(tmp_path, num_points=1024)
+    it = ds[1]
+    assert it["source"].shape == (1024, 3) and it["mask"].all()
+    torch.testing.assert_close(it["flow"], it["target"] - it["source"])
+    assert (it["source"][:, 2] < 35).all() and (it["target"][:, 2] < 35).all()
+    assert torch.equal(ds[1]["source"], HPLFlowNetFolders(tmp_path, num_points=1024)[1]["source"])
+    np.save(tmp_path / "train" / "0000000" / "pc2.npy", np.zeros((10, 3), np.float32))
+    with pytest.raises(ValueError, match="0000000.*correspond"):
+        HPLFlowNetFolders(tmp_path)
+
+
+def _kitti(path, n, nan=False):
+    rng = np.random.default_rng(n)
+    p1 = rng.normal(size=(n, 3)).astype(np.float32)
+    gt = (p1 * 0.5).astype(np.float32)
+    if nan:
+        gt[0, 0] = np.nan
+    np.savez(path, pos1=p1, pos2=rng.normal(size=(n + 7, 3)).astype(np.float32), gt=gt)
+
+
+def test_kitti_npz_pads_by_repetition_and_skips_nan(tmp_path):
+    _kitti(tmp_path / "000000.npz", 20000)
+    _kitti(tmp_path / "000001.npz", 5000)
+    _kitti(tmp_path / "000002.npz", 6000, nan=True)
+    with pytest.warns(UserWarning, match="000002.npz"):
+        ds = KITTISceneFlowNpz(tmp_path)
+    assert len(ds) == 2
+    for i in range(2):
+        it = ds[i]
+        assert it["source"].shape == (16384, 3) and it["target"].shape == (16384, 3) and it["mask"].all()
+        torch.testing.assert_close(it["flow"], 0.5 * it["source"])
+    z = np.load(tmp_path / "000001.npz")
+    src = ds[1]["source"].numpy()
+    assert len(np.unique(src, axis=0)) == 5000  # every point once, then repeats
+    assert cKDTree(z["pos1"]).query(src)[0].max() == 0
+    with pytest.warns(UserWarning):
+        again = KITTISceneFlowNpz(tmp_path)
+    assert torch.equal(ds[1]["source"], again[1]["source"])  # seeded evaluation
+
+
+def test_kitti_missing_key_names_the_file(tmp_path):
+    np.savez(tmp_path / "000000.npz", pos1=np.zeros((10, 3), np.float32), pos2=np.zeros((10, 3), np.float32))
+    with pytest.raises(ValueError, match="000000.npz.*missing key.*gt"):
+        KITTISceneFlowNpz(tmp_path)
+
+
+# --------------------------------------------------------------------------------------------------
+# Generated FlyingShapes3D and KITTI-like, read back by the real loaders
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def flyingshapes(tmp_path_factory):
+    return generate_flyingshapes3d(tmp_path_factory.mktemp("fs"), n_train=2, n_test=1, seed=0, workers=1)
+
+
+def test_flyingshapes_format_round_trip(flyingshapes):
+    z = np.load(os.path.join(flyingshapes, "TRAIN_00000.npz"))
+    assert sorted(z.files) == sorted(["points1", "points2", "color1", "color2", "flow", "valid_mask1"])
+    for k in ("points1", "points2", "color1", "color2", "flow"):
+        assert z[k].shape == (8192, 3) and z[k].dtype == np.float32
+    assert z["valid_mask1"].shape == (8192,) and z["valid_mask1"].dtype == bool
+    assert (z["points1"][:, 2] < 35).all() and (z["points2"][:, 2] < 35).all()
+    assert 0 <= z["color1"].min() and z["color1"].max() <= 1
+    assert 0.5 < z["valid_mask1"].mean() < 1.0  # some points leave the view or get occluded
+    assert FlyingThings3DNpz(flyingshapes, "train")[0]["source"].shape == (2048, 3)
+    assert len(FlyingThings3DNpz(flyingshapes, "test")) == 1
+
+
+def test_flyingshapes_flow_lands_on_frame_2(flyingshapes):
+    z = np.load(os.path.join(flyingshapes, "TRAIN_00001.npz"))
+    p1, p2, flow, m = z["points1"], z["points2"], z["flow"], z["valid_mask1"]
+    tree = cKDTree(p2)
+    warped = tree.query((p1 + flow)[m])[0]
+    unwarped = tree.query(p1[m])[0]
+    assert np.median(warped) < 0.7 * np.median(unwarped)
+    # colour is attached to the surface: a warped point's nearest frame-2 point has (nearly) its colour
+    j = tree.query((p1 + flow)[m])[1]
+    close = warped < 0.05
+    assert np.median(np.abs(z["color1"][m][close] - z["color2"][j[close]]).sum(1)) < 0.05
+
+
+def test_kittilike_format_and_flow():
+    z = make_kittilike_scene(np.random.default_rng(0), beams=32)
+    assert sorted(z) == ["gt", "pos1", "pos2"]
+    assert z["pos1"].dtype == np.float32 and z["gt"].shape == z["pos1"].shape and len(z["pos2"]) > 1000
+    assert z["pos1"][:, 1].min() > -1.73 + 1e-3  # the road is removed
+    assert (z["pos1"][:, 2] < 35).all()
+    tree = cKDTree(z["pos2"])
+    assert np.median(tree.query(z["pos1"] + z["gt"])[0]) < np.median(tree.query(z["pos1"])[0])
+
+
+def test_kittilike_read_back(tmp_path):
+    root = generate_kittilike(tmp_path, n_train=0, n_test=1, beams=16, workers=1)
+    ds = KITTISceneFlowNpz(os.path.join(root, "test"), num_points=4096)
+    assert ds[0]["source"].shape == (4096, 3) and ds[0]["mask"].all()
+
+
+def test_scene_flow_picture(flyingshapes, tmp_path):
+    z = np.load(os.path.join(flyingshapes, "TEST_00000.npz"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        path = render_scene_flow(z["points1"], z["points2"], z["flow"], tmp_path / "flow.png", up="-y")
+    assert open(path, "rb").read()[:4] == b"\x89PNG"
