@@ -63,6 +63,11 @@ def test_flyingthings3d_skips_nan_files_with_a_warning(tmp_path):
     with pytest.warns(UserWarning, match="TRAIN_C_0140_left_0006-0.npz"):
         ds = FlyingThings3DNpz(tmp_path, "train")
     assert len(ds) == 1 and ds.files[0].endswith("TRAIN_good.npz")
+    lazy = FlyingThings3DNpz(tmp_path, "train", scan_nan=False)
+    assert len(lazy) == 2 and lazy.files[0].endswith("TRAIN_C_0140_left_0006-0.npz")
+    with pytest.warns(UserWarning, match="TRAIN_C_0140_left_0006-0.npz"):
+        item = lazy[0]
+    assert torch.isfinite(item["source"]).all()
 
 
 @pytest.mark.parametrize(

@@ -66,9 +66,14 @@ class FlyingThings3DNpz(Dataset):
 
     Training samples num_points per frame independently at random on every access; testing takes the
     first num_points of each frame. mask = valid_mask1 (in view and not occluded in frame 2).
+    scan_nan: read every file once at construction and drop those with NaN (the real training set
+    holds ~20k files, ~10 GB: scan_nan=False defers the check to access time, where a NaN file is
+    replaced, with a warning, by the next file).
     """
 
-    def __init__(self, root, split: str = "train", num_points: int = 2048, seed: int = 0):
+    def __init__(
+        self, root, split: str = "train", num_points: int = 2048, seed: int = 0, scan_nan: bool = True
+    ):
         if split not in ("train", "test"):
             raise ValueError(f"split must be 'train' or 'test', got {split!r}.")
         root = require_dir(root, "FlyingThings3D npz")
@@ -79,7 +84,7 @@ class FlyingThings3DNpz(Dataset):
         if not files:
             raise FileNotFoundError(f"no {prefix}*.npz files in {root} (FlowNet3D FlyingThings3D layout).")
         self.train, self.num_points, self.seed = split == "train", num_points, seed
-        self.files = _scan(files, self._load)
+        self.files = _scan(files, self._load) if scan_nan else files
 
     def _load(self, path) -> dict:
         z = load_npz(path, FT3D_KEYS)
@@ -107,7 +112,16 @@ class FlyingThings3DNpz(Dataset):
         return len(self.files)
 
     def __getitem__(self, i: int) -> dict:
-        z = self._load(self.files[i])
+        for k in range(len(self.files)):
+            z = self._load(self.files[(i + k) % len(self.files)])
+            if not has_nan(*z.values()):
+                break
+            warnings.warn(
+                f"skipping {self.files[(i + k) % len(self.files)]}: it contains NaN or inf values.",
+                stacklevel=2,
+            )
+        else:
+            raise ValueError(f"every file in {os.path.dirname(self.files[0])} contains NaN values.")
         n = self.num_points
         if self.train:
             rng = _train_rng(self.seed)
