@@ -7,7 +7,10 @@ choose how to reduce them; :func:`registration_loss` reduces by the batch mean.
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
+from torch import nn
 
 from . import ops
 from .config import LossConfig
@@ -87,6 +90,24 @@ def kl_divergence(mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
     return 0.5 * (mean.pow(2) + (2 * log_std).exp() - 1.0 - 2 * log_std).sum(-1)
 
 
+@contextlib.contextmanager
+def frozen_batchnorm_statistics(model: nn.Module):
+    """Batch norm still normalises with batch statistics, but running statistics stay as they are.
+
+    The cycle-consistency pass runs on (S + v, S), pairs the model never sees at test time;
+    letting them into the running statistics would shift what evaluation normalises with.
+    """
+    norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    saved = [m.momentum for m in norms]
+    for m in norms:
+        m.momentum = 0.0  # running = (1 - 0) * running + 0 * batch
+    try:
+        yield
+    finally:
+        for m, momentum in zip(norms, saved):
+            m.momentum = momentum
+
+
 def registration_loss(
     model,
     source: torch.Tensor,
@@ -103,8 +124,14 @@ def registration_loss(
             + recon_weight * (CD(S_rec, S) + CD(G_rec, G)) + kl_weight * (KL_S + KL_G)
 
     v' comes from a second forward pass on the pair (S + v, S), with its own task encoding and
-    theta_2, since the hypernetwork predicts weights per pair. The VAE terms exist only when the
-    meta-learner is on. With flow_weight = 0 no ground truth is needed (unsupervised mode).
+    theta_2, since the hypernetwork predicts weights per pair; that pass leaves batch norm's
+    running statistics untouched (:func:`frozen_batchnorm_statistics`). S + v enters it as data
+    (detached): with gradients through the warped coordinates, overfitting a single pair
+    stalled at a flow loss of ~1.2-2.0 after 550 steps where the detached version reached 0.33
+    in 200; the cycle term still reaches v directly and every weight through v'.
+
+    The VAE terms exist only when the meta-learner is on. With flow_weight = 0 no ground truth
+    is needed (unsupervised mode).
 
     Args:
         model: a :class:`metareg.meta.MetaRegistration`.
@@ -125,8 +152,9 @@ def registration_loss(
     if w.flow_weight > 0:
         terms["flow"] = w.flow_weight * flow_loss(flow, flow_gt, mask, cycle_weight=0.0).mean()
     if w.cycle_weight > 0:
-        warped = source + flow
-        cycle = model(warped, source, source_features, source_features)["flow"]
+        warped = source + flow.detach()
+        with frozen_batchnorm_statistics(model):
+            cycle = model(warped, source, source_features, source_features)["flow"]
         terms["cycle"] = w.cycle_weight * (flow + cycle).norm(dim=-1).mean()
     if w.chamfer_weight > 0:
         terms["chamfer"] = (

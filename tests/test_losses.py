@@ -1,0 +1,112 @@
+"""Losses on hand-computed cases and against brute force."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from metareg.config import preset
+from metareg.losses import (
+    chamfer_distance,
+    flow_loss,
+    frozen_batchnorm_statistics,
+    kl_divergence,
+    registration_loss,
+)
+from metareg.meta import MetaRegistration
+
+
+def chamfer_brute(a, b):
+    d = ((a.unsqueeze(2) - b.unsqueeze(1)) ** 2).sum(-1)  # (B, N, M)
+    return d.min(2).values.mean(1) + d.min(1).values.mean(1)
+
+
+def test_chamfer_hand_computed():
+    a = torch.tensor([[[0.0, 0, 0], [1, 0, 0]]])
+    b = torch.tensor([[[0.0, 0, 0], [0, 2, 0], [1, 0, 1]]])
+    # a -> b: 0, 1 (to (1,0,1)) -> mean 0.5; b -> a: 0, 4, 1 -> mean 5/3.
+    torch.testing.assert_close(chamfer_distance(a, b), torch.tensor([0.5 + 5 / 3]))
+    torch.testing.assert_close(chamfer_distance(a, b, reduction="sum"), torch.tensor([1.0 + 5.0]))
+
+
+def test_chamfer_matches_brute_force_with_gradients():
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(3, 40, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    b = torch.randn(3, 25, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    torch.testing.assert_close(chamfer_distance(a, b), chamfer_brute(a, b))
+    ga = torch.autograd.grad(chamfer_distance(a, b).sum(), (a, b))
+    gb = torch.autograd.grad(chamfer_brute(a, b).sum(), (a, b))
+    for x, y in zip(ga, gb):
+        torch.testing.assert_close(x, y)
+    # Memory-bounded path (one query point per chunk) gives the same value.
+    torch.testing.assert_close(chamfer_distance(a, b, chunk_bytes=1), chamfer_brute(a, b))
+
+
+def test_chamfer_masks_leave_points_out_as_queries():
+    a = torch.tensor([[[0.0, 0, 0], [100, 0, 0]]])
+    b = torch.tensor([[[0.0, 0, 0]]])
+    mask_a = torch.tensor([[True, False]])
+    # The far point is no longer a query; b's nearest in a is still the origin.
+    torch.testing.assert_close(chamfer_distance(a, b, mask_a=mask_a), torch.tensor([0.0]))
+
+
+def test_flow_loss_hand_computed_with_mask_and_cycle():
+    flow = torch.tensor([[[1.0, 0, 0], [0, 0, 0], [9, 9, 9]]])
+    gt = torch.tensor([[[1.0, 0, 0], [0, 3, 4], [0, 0, 0]]])
+    mask = torch.tensor([[True, True, False]])
+    # flow term over the two valid points: (0 + 5) / 2
+    torch.testing.assert_close(flow_loss(flow, gt, mask), torch.tensor([2.5]))
+    cycle = torch.tensor([[[-1.0, 0, 0], [0, 0, 2], [-9, -9, -9]]])
+    # cycle term over all points: |v + v'| = 0, 2, 0 -> mean 2/3, times lambda 0.3
+    torch.testing.assert_close(flow_loss(flow, gt, mask, cycle, 0.3), torch.tensor([2.5 + 0.3 * 2 / 3]))
+
+
+def test_kl_divergence():
+    zero = torch.zeros(2, 4)
+    torch.testing.assert_close(kl_divergence(zero, zero), torch.zeros(2))
+    mean = torch.tensor([[1.0, 0.0]])
+    log_std = torch.tensor([[0.0, 0.5]])
+    expected = 0.5 * (1.0 + (torch.e - 1 - 1.0))  # 0.5 * (mu^2) + 0.5 * (s^2 - 1 - 2 log s)
+    torch.testing.assert_close(kl_divergence(mean, log_std), torch.tensor([expected]))
+
+
+def _model(**loss):
+    cfg = preset("tiny")
+    return MetaRegistration(dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, **loss)))
+
+
+def test_registration_loss_terms_and_cycle_pass():
+    torch.manual_seed(0)
+    model = _model().eval()
+    g = torch.Generator().manual_seed(1)
+    s = torch.randn(2, 128, 3, generator=g) * 5
+    t = s + 1.0
+    total, terms, out = registration_loss(model, s, t, t - s)
+    assert set(terms) == {"flow", "cycle", "recon", "kl"}
+    torch.testing.assert_close(total, sum(terms.values()))
+    # The cycle term equals lambda * mean |v + v'| with v' predicted for (S + v, S).
+    v = out["flow"]
+    v_back = model(s + v, s)["flow"]
+    torch.testing.assert_close(terms["cycle"], 0.3 * (v + v_back).norm(dim=-1).mean())
+
+
+def test_unsupervised_mode_needs_no_ground_truth():
+    model = _model(flow_weight=0.0, chamfer_weight=1.0)
+    s = torch.randn(2, 128, 3) * 5
+    total, terms, _ = registration_loss(model, s, s + 0.5)
+    assert "flow" not in terms and "chamfer" in terms
+    total.backward()
+    with pytest.raises(ValueError, match="flow_gt"):
+        registration_loss(_model(), s, s)
+
+
+def test_cycle_pass_leaves_batchnorm_running_statistics_alone():
+    model = _model()
+    bn = model.learner.sa1.mlp.norms[0]
+    s = torch.randn(2, 128, 3) * 5
+    model(s, s + 1)
+    before = bn.running_mean.clone()
+    with frozen_batchnorm_statistics(model):
+        model(s * 3, s)
+    assert torch.equal(bn.running_mean, before)
+    assert bn.momentum == 0.1
