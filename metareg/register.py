@@ -198,8 +198,8 @@ def register(
             input, else ceil(N / num_points) capped at 4.
         source_features, target_features: (N, C) / (M, C) per-point features (e.g. colours in
             [0, 1]), required exactly when the model was trained with C = learner.in_features > 0.
-        progress: show a progress bar; default: when more than one sampling runs or the clouds are
-            large (more than 200k points together).
+        progress: True: always show a progress bar; False: never; None (default): show it once the
+            work has taken more than 2 seconds.
     Returns:
         :class:`RegistrationResult`.
     """
@@ -246,17 +246,20 @@ def register(
 
     # 2-3. Sample, predict, carry the flow to every source point; average the samplings.
     rng = np.random.default_rng(seed)
-    show = progress if progress is not None else (samplings > 1 or N + M > 200_000)
     flow_n = torch.zeros(1, N, 3, device=run_device)
     was_training = model.training
     model.eval()  # deterministic VAE codes; batch norm in the hypernetwork needs eval for one pair
     try:
-        from tqdm.auto import tqdm
+        from tqdm import tqdm
 
-        with (
-            torch.no_grad(),
-            tqdm(total=samplings, desc="register", unit="sampling", disable=not show) as bar,
-        ):
+        bar = tqdm(
+            total=samplings,
+            desc="register",
+            unit="sampling",
+            disable=progress is False,
+            delay=0 if progress else 2.0,  # appears only once the work turns out to be slow
+        )
+        with torch.no_grad(), bar:
             for _ in range(samplings):
                 si, ti = _sample_indices(N, k, rng), _sample_indices(M, k, rng)
                 s = torch.from_numpy(src_n[si]).to(run_device)[None]  # (1, k, 3)
@@ -361,8 +364,10 @@ def _render_pyvista(source, target, warped, path: Path, title: str | None) -> No
     import pyvista as pv
 
     center, size = _camera((source, target, warped))
-    # A fixed three-quarter view from +x, +y, +z, far enough to see every point.
-    eye = center + size * np.array([1.1, 0.8, 1.4])
+    # A fixed three-quarter view from +x, +y, +z; at VTK's 30 degree view angle a distance of one
+    # bounding-box diagonal just fits the box.
+    direction = np.array([1.1, 0.8, 1.4])
+    eye = center + 1.05 * size * direction / np.linalg.norm(direction)
     panels = (
         ("before: source (red), target (green)", (("target", target), ("source", source))),
         ("after: warped source (blue), target (green)", (("target", target), ("warped", warped))),
