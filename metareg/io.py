@@ -505,11 +505,12 @@ def _read_pcd(path: Path) -> dict:
         table = table.reshape(n, width)
         col, start = {}, 0
         for nm, c, k in zip(names, codes, counts):
-            col[nm] = table[:, start] if k == 1 else table[:, start : start + k]
+            # Keep the declared types, so that float32 coordinates read back as float32.
+            col[nm] = (table[:, start] if k == 1 else table[:, start : start + k]).astype(c)
             start += k
             if nm in ("rgb", "rgba"):
                 # Packed colour stored as the float whose bits are 0x00RRGGBB (PCL's convention).
-                col[nm] = col[nm].astype(c).view("u4") if c == "f4" else col[nm].astype("u4")
+                col[nm] = col[nm].view("u4") if c == "f4" else col[nm].astype("u4")
     else:
         raise _Unreadable(f"PCD DATA '{mode}' is not supported (only ascii and binary)")
     points = np.stack([col[a] for a in "xyz"], axis=1)
