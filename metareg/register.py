@@ -231,6 +231,8 @@ def register(
     if int(samplings) < 1:
         raise ValueError(f"samplings must be at least 1, got {samplings}.")
     samplings = int(samplings)
+    # 1. One similarity transform for both clouds (float64 first: user coordinates can be large).
+    center, scale = normalisation(source)
     for name, n in (("source", N), ("target", M)):
         if n < k:
             warnings.warn(
@@ -238,15 +240,15 @@ def register(
                 stacklevel=2,
             )
 
-    # 1. One similarity transform for both clouds (float64 first: user coordinates can be large).
-    center, scale = normalisation(source)
     src_n = ((source - center) * scale).astype(np.float32)  # (N, 3), model space
     tgt_n = ((target - center) * scale).astype(np.float32)  # (M, 3)
-    src_all = torch.from_numpy(src_n).to(run_device)[None]  # (1, N, 3)
+    # The carry-back searches in float64: float32 squared distances |a|^2 - 2ab + |b|^2 at radius 10
+    # are off by ~1e-5, which would blur the exact flow of sampled points with their neighbours'.
+    src_all = torch.from_numpy(src_n).to(run_device, torch.float64)[None]  # (1, N, 3)
 
     # 2-3. Sample, predict, carry the flow to every source point; average the samplings.
     rng = np.random.default_rng(seed)
-    flow_n = torch.zeros(1, N, 3, device=run_device)
+    flow_n = torch.zeros(1, N, 3, dtype=torch.float64, device=run_device)
     was_training = model.training
     model.eval()  # deterministic VAE codes; batch norm in the hypernetwork needs eval for one pair
     try:
@@ -271,14 +273,18 @@ def register(
                         "target_features": torch.from_numpy(target_features[ti]).to(run_device)[None],
                     }
                 flow = model(s, t, **feats)["flow"]  # (1, k, 3)
-                # Exact at the sampled points (distance 0), inverse-distance 3-NN elsewhere.
-                flow_n += three_interpolate(src_all, s, flow, chunk_bytes=model.config.chunk_bytes)
+                # Inverse-distance 3-NN from the sampled points; the sampled points keep their own flow.
+                carried = three_interpolate(
+                    src_all, s.double(), flow.double(), chunk_bytes=model.config.chunk_bytes
+                )  # (1, N, 3)
+                carried[0, torch.from_numpy(si).to(run_device)] = flow[0].double()
+                flow_n += carried
                 bar.update(1)
     finally:
         model.train(was_training)
 
     # 4. Back to the user's units: a displacement scales by 1 / scale and ignores the centre.
-    flow = (flow_n[0] / samplings).double().cpu().numpy() / scale  # (N, 3)
+    flow = (flow_n[0] / samplings).cpu().numpy() / scale  # (N, 3)
     warped = source + flow
     result = RegistrationResult(
         flow=flow,
