@@ -28,6 +28,97 @@ def _describe(args) -> int:
     return 0
 
 
+def _train(args) -> int:
+    import dataclasses
+
+    from .datasets import splits
+    from .train import Trainer
+
+    config = _config_from_args(args)
+    if args.steps is not None:
+        config = dataclasses.replace(
+            config, train=dataclasses.replace(config.train, steps=args.steps)
+        ).validate()
+    if args.f3d:
+        config = dataclasses.replace(config, meta=dataclasses.replace(config.meta, enabled=False)).validate()
+    train, val, _ = splits(args.dataset, args.data_root, num_points=config.train.num_points)
+    if train is None:
+        raise ValueError(f"{args.dataset} is an evaluation-only dataset; train on another one.")
+    trainer = Trainer(
+        config,
+        train,
+        args.out,
+        val_set=val,
+        val_every=args.val_every,
+        ckpt_every=args.ckpt_every,
+        device=args.device,
+        amp=args.amp,
+        num_workers=args.workers,
+        resume=args.resume,
+        val_limit=args.val_limit,
+    )
+    last = trainer.fit()
+    print(json.dumps({k: v for k, v in last.items()}, indent=2, default=float))
+    print(f"checkpoint: {trainer.checkpoint_path}")
+    return 0
+
+
+def _evaluate(args) -> int:
+    from .checkpoint import load_model
+    from .datasets import splits
+    from .evaluate import evaluate, format_table, model_predictor, write_json
+    from .reproduce import kitti_config
+
+    model, state = load_model(args.checkpoint, args.device)
+    config = model.config
+    if args.num_points is not None and args.num_points != config.train.num_points:
+        from .meta import MetaRegistration
+
+        config = kitti_config(config, args.num_points)
+        scaled = MetaRegistration(config)
+        scaled.load_state_dict(model.state_dict())
+        model = scaled.to(args.device)
+    _, _, test = splits(args.dataset, args.data_root, noise=args.noise, num_points=config.train.num_points)
+    summary = evaluate(
+        model_predictor(model),
+        test,
+        config,
+        batch_size=args.batch or config.train.batch_size,
+        device=args.device,
+        limit=args.limit,
+        progress=True,
+    )
+    name = f"{'ours' if config.meta.enabled else 'F3D'} ({args.checkpoint})"
+    print(format_table({name: summary}))
+    if args.json:
+        write_json(
+            args.json,
+            {
+                "checkpoint": str(args.checkpoint),
+                "dataset": args.dataset,
+                "noise": args.noise,
+                "metrics": summary,
+            },
+        )
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    reproduce(
+        args.table,
+        args.preset,
+        data_root=args.data_root,
+        runs=args.runs,
+        results=args.results,
+        device=args.device,
+        progress=not args.no_progress,
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m metareg",
@@ -46,6 +137,48 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=None, help="pairs per batch (default: the config's)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_describe)
+
+    datasets = "synthshapes40, modelnet40, flyingshapes3d, flyingthings3d, kittilike, kitti"
+    p = sub.add_parser("train", help="train a model (ours, or F3D with --f3d) on a dataset")
+    p.add_argument("--preset", default="cpu", help="paper, cpu or tiny (default: cpu)")
+    p.add_argument("--config", help="a YAML configuration file (overrides --preset)")
+    p.add_argument("--dataset", default="synthshapes40", help=f"one of {datasets} (default: synthshapes40)")
+    p.add_argument("--data-root", default="data", help="folder of the datasets (default: data)")
+    p.add_argument("--out", required=True, help="run folder: checkpoint.pt, config.yaml, train.csv, val.csv")
+    p.add_argument("--steps", type=int, help="total steps (default: the configuration's)")
+    p.add_argument("--f3d", action="store_true", help="train the F3D baseline (meta-learner off)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--amp", choices=["bf16", "fp16"], help="mixed precision (CUDA only)")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    p.add_argument("--val-every", type=int, default=500, help="validate every N steps (0: never)")
+    p.add_argument("--val-limit", type=int, default=None, help="validation pairs per check (default: all)")
+    p.add_argument("--ckpt-every", type=int, default=500, help="checkpoint every N steps")
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("evaluate", help="the paper's metrics of a checkpoint on a test split")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--dataset", default="synthshapes40", help=f"one of {datasets}")
+    p.add_argument("--data-root", default="data")
+    p.add_argument("--noise", choices=["gd", "di", "po"], help="the paper's noise variants (Table 3)")
+    p.add_argument("--num-points", type=int, help="points per cloud (e.g. 16384 for KITTI; centres scale)")
+    p.add_argument("--batch", type=int, help="pairs per batch (default: the training batch)")
+    p.add_argument("--limit", type=int, help="evaluate the first N pairs only")
+    p.add_argument("--json", help="also write the metrics to this JSON file")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=_evaluate)
+
+    p = sub.add_parser(
+        "reproduce", help="train, evaluate and write results/<table>.md for a table of the paper"
+    )
+    p.add_argument("table", choices=["table1", "table2", "table3", "table4", "table5", "all"])
+    p.add_argument("--preset", default="quick", choices=["quick", "paper", "tiny"])
+    p.add_argument("--data-root", default="data")
+    p.add_argument("--runs", default="runs", help="where trained models are kept and reused")
+    p.add_argument("--results", default="results")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_reproduce)
     return parser
 
 

@@ -37,10 +37,16 @@ __all__ = [
 ]
 
 
+ARCHITECTURES = ("flownet3d", "early_mixture", "late_mixture")
+
+
 @dataclass(frozen=True)
 class LearnerConfig:
     """FlowNet3D (the registration learner g). Defaults: the paper's table (FACTS.md §1)."""
 
+    # 'flownet3d': the learner; 'early_mixture' / 'late_mixture': FlowNet3D's EM and LM
+    # ablations (Table 4, see metareg.baselines), built from the same widths, never meta-learned.
+    architecture: str = "flownet3d"
     npoint: tuple[int, ...] = (1024, 256, 64, 16)  # centres of set conv 1..4
     radius: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)  # ball radii of set conv 1..4
     nsample: tuple[int, ...] = (16, 16, 8, 8)  # neighbours per ball of set conv 1..4
@@ -55,6 +61,10 @@ class LearnerConfig:
     in_features: int = 0  # per-point input features (3 for colour), 0 for coordinates only
 
     def validate(self) -> None:
+        if self.architecture not in ARCHITECTURES:
+            raise ValueError(
+                f"learner.architecture must be one of {', '.join(ARCHITECTURES)}, got '{self.architecture}'."
+            )
         for name in ("npoint", "radius", "nsample", "sa_widths"):
             if len(getattr(self, name)) != 4:
                 raise ValueError(
@@ -163,6 +173,11 @@ class Config:
         self.meta.validate()
         self.loss.validate()
         self.train.validate()
+        if self.learner.architecture != "flownet3d" and self.meta.enabled:
+            raise ValueError(
+                f"learner.architecture '{self.learner.architecture}' is a baseline without meta-learned "
+                f"layers: set meta.enabled: false."
+            )
         if self.chunk_bytes < 1:
             raise ValueError(f"chunk_bytes must be positive, got {self.chunk_bytes}.")
         if self.learner.npoint[0] > self.train.num_points:

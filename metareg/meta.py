@@ -155,14 +155,21 @@ class MetaRegistration(nn.Module):
     """Learner + task encoder + hypernetwork: the paper's model.
 
     With ``config.meta.enabled`` False it is exactly the paper's F3D baseline: the same learner
-    and no theta_2.
+    and no theta_2. ``config.learner.architecture`` swaps the learner for FlowNet3D's EM or LM
+    ablation (:mod:`metareg.baselines`), so that every learned system trains the same way.
     """
 
     def __init__(self, config: Config | None = None):
         super().__init__()
         config = (config or Config()).validate()
         self.config = config
-        self.learner = RegistrationLearner(config.learner, chunk_bytes=config.chunk_bytes)
+        if config.learner.architecture == "flownet3d":
+            self.learner = RegistrationLearner(config.learner, chunk_bytes=config.chunk_bytes)
+        else:
+            from .baselines import EarlyMixture, LateMixture
+
+            cls = EarlyMixture if config.learner.architecture == "early_mixture" else LateMixture
+            self.learner = cls(config.learner, chunk_bytes=config.chunk_bytes)
         self.meta_enabled = config.meta.enabled
         if self.meta_enabled:
             self.encoder = TaskEncoder(config.meta)

@@ -1,0 +1,128 @@
+"""Named datasets for the commands: the real ones and their embedded synthetic stand-ins.
+
+    train, val, test = splits("synthshapes40", root="data")
+
+Embedded sets (generated into ``root/<name>`` on first use, deterministic by seed):
+``synthshapes40`` (ModelNet40's HDF5 layout), ``flyingshapes3d`` (FlowNet3D's FlyingThings3D
+npz), ``kittilike`` (FlowNet3D's kitti_rm_ground npz). Real sets read from ``root/<folder>``:
+``modelnet40`` (``modelnet40_ply_hdf5_2048``), ``flyingthings3d``
+(``data_processed_maxcut_35_20k_2k_8192``), ``kitti`` (``kitti_rm_ground``).
+
+Validation pairs are every 10th item of the *training* split, held out from training, so that
+nothing is ever tuned on a test split. ModelNet-style sets follow the paper's unseen-category
+protocol: train on labels 0-19, test on labels 20-39.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from torch.utils.data import Dataset, Subset
+
+__all__ = ["DATASETS", "splits", "ensure_embedded", "EMBEDDED_SIZES"]
+
+#: name -> (kind, folder under root, embedded?)
+DATASETS = {
+    "synthshapes40": ("modelnet", "synthshapes40", True),
+    "modelnet40": ("modelnet", "modelnet40_ply_hdf5_2048", False),
+    "flyingshapes3d": ("flyingthings", "flyingshapes3d", True),
+    "flyingthings3d": ("flyingthings", "data_processed_maxcut_35_20k_2k_8192", False),
+    "kittilike": ("kitti", "kittilike", True),
+    "kitti": ("kitti", "kitti_rm_ground", False),
+}
+
+#: Default sizes of the embedded sets (per category for synthshapes40, scenes otherwise).
+EMBEDDED_SIZES = {"synthshapes40": (100, 25), "flyingshapes3d": (200, 50), "kittilike": (0, 50)}
+
+VAL_EVERY = 10
+
+
+def _folder(name: str, root: str | os.PathLike) -> Path:
+    if name not in DATASETS:
+        raise ValueError(f"Unknown dataset '{name}'; expected one of {', '.join(DATASETS)}.")
+    return Path(root) / DATASETS[name][1]
+
+
+def ensure_embedded(
+    name: str, root: str | os.PathLike = "data", sizes: tuple[int, int] | None = None
+) -> Path:
+    """The folder of an embedded dataset, generating it first if it is not there yet."""
+    folder = _folder(name, root)
+    kind, _, embedded = DATASETS[name]
+    if not embedded:
+        if not folder.is_dir():
+            script = {"modelnet": "download_modelnet40", "flyingthings": "download_flyingthings3d"}.get(
+                kind, "download_kitti"
+            )
+            raise FileNotFoundError(
+                f"{folder} does not exist: get {name} with `python data_scripts/{script}.py --root {root}`, "
+                f"or use its embedded stand-in."
+            )
+        return folder
+    marker = folder / ".complete"
+    if marker.exists():
+        return folder
+    n_train, n_test = sizes or EMBEDDED_SIZES[name]
+    print(f"generating the embedded {name} dataset into {folder} (once) ...", flush=True)
+    if name == "synthshapes40":
+        from .data import generate_synthshapes40
+
+        generate_synthshapes40(folder, n_train=n_train, n_test=n_test)
+    elif name == "flyingshapes3d":
+        from .data import generate_flyingshapes3d
+
+        generate_flyingshapes3d(folder, n_train=n_train, n_test=n_test)
+    else:
+        from .data import generate_kittilike
+
+        generate_kittilike(folder, n_train=n_train, n_test=n_test)
+    marker.write_text(f"{n_train} {n_test}\n")
+    return folder
+
+
+def _hold_out(train: Dataset) -> tuple[Subset, Subset]:
+    idx = list(range(len(train)))
+    val = [i for i in idx if i % VAL_EVERY == VAL_EVERY - 1]
+    rest = [i for i in idx if i % VAL_EVERY != VAL_EVERY - 1]
+    return Subset(train, rest), Subset(train, val)
+
+
+def splits(
+    name: str,
+    root: str | os.PathLike = "data",
+    noise: str | None = None,
+    num_points: int = 2048,
+    seed: int = 0,
+    sizes: tuple[int, int] | None = None,
+) -> tuple[Dataset | None, Dataset | None, Dataset]:
+    """(train, validation, test) datasets of a named set.
+
+    Args:
+        noise: 'gd', 'di' or 'po' (ModelNet-style sets only; applied to the test pairs).
+        num_points: points per frame the scene-flow loaders sample (FlyingThings3D: random for
+            training, the first ``num_points`` for testing; KITTI: 16384 in the paper).
+    Returns:
+        For KITTI-style sets, which are evaluation-only, train and validation are None.
+    """
+    kind = DATASETS[name][0] if name in DATASETS else None
+    folder = ensure_embedded(name, root, sizes)
+    if kind == "modelnet":
+        from .data import modelnet40_pairs
+
+        train, test = modelnet40_pairs(folder, setting="unseen", noise=None, seed=seed)
+        if noise:
+            _, test = modelnet40_pairs(folder, setting="unseen", noise=noise, seed=seed)
+        return (*_hold_out(train), test)
+    if noise:
+        raise ValueError(f"--noise applies to ModelNet-style pairs, not to {name}.")
+    if kind == "flyingthings":
+        from .data import FlyingThings3DNpz
+
+        train = FlyingThings3DNpz(folder, "train", num_points=num_points, seed=seed)
+        test = FlyingThings3DNpz(folder, "test", num_points=num_points, seed=seed)
+        return (*_hold_out(train), test)
+    from .data import KITTISceneFlowNpz
+
+    test_dir = folder / "test" if (folder / "test").is_dir() else folder
+    return None, None, KITTISceneFlowNpz(test_dir, num_points=num_points, seed=seed)
