@@ -358,9 +358,10 @@ def render_registration(
 
 
 def _camera(clouds) -> tuple[np.ndarray, float]:
+    """Centre of the clouds' bounding box and the radius of the ball around it that holds them all."""
     allpts = np.concatenate(clouds)
-    lo, hi = allpts.min(0), allpts.max(0)
-    return (lo + hi) / 2, float(np.linalg.norm(hi - lo)) or 1.0
+    center = (allpts.min(0) + allpts.max(0)) / 2
+    return center, float(np.linalg.norm(allpts - center, axis=1).max()) or 1.0
 
 
 def _render_pyvista(source, target, warped, path: Path, title: str | None) -> None:
@@ -369,11 +370,11 @@ def _render_pyvista(source, target, warped, path: Path, title: str | None) -> No
     os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     import pyvista as pv
 
-    center, size = _camera((source, target, warped))
-    # A fixed three-quarter view from +x, +y, +z; at VTK's 30 degree view angle a distance of one
-    # bounding-box diagonal just fits the box.
+    center, radius = _camera((source, target, warped))
+    # A fixed three-quarter view from +x, +y, +z; VTK's 30 degree view angle sees a ball of radius r
+    # whole from r / sin(15 deg).
     direction = np.array([1.1, 0.8, 1.4])
-    eye = center + 1.05 * size * direction / np.linalg.norm(direction)
+    eye = center + radius / np.sin(np.deg2rad(15)) * direction / np.linalg.norm(direction)
     panels = (
         ("before: source (red), target (green)", (("target", target), ("source", source))),
         ("after: warped source (blue), target (green)", (("target", target), ("warped", warped))),
@@ -405,7 +406,7 @@ def _render_matplotlib(source, target, warped, path: Path, title: str | None) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    center, size = _camera((source, target, warped))
+    center, radius = _camera((source, target, warped))
     fig = plt.figure(figsize=(12, 6))
     panels = (
         ("before: source (red), target (green)", (("target", target), ("source", source))),
@@ -416,7 +417,7 @@ def _render_matplotlib(source, target, warped, path: Path, title: str | None) ->
         for name, pts in clouds:
             ax.scatter(pts[:, 0], pts[:, 2], pts[:, 1], s=2, color=COLORS[name], label=name, depthshade=False)
         for setlim, i in ((ax.set_xlim, 0), (ax.set_ylim, 2), (ax.set_zlim, 1)):
-            setlim(center[i] - size / 2, center[i] + size / 2)
+            setlim(center[i] - radius, center[i] + radius)
         ax.view_init(elev=25, azim=-60)
         ax.set_title(label, fontsize=10)
         ax.legend(loc="upper right", markerscale=4)

@@ -236,3 +236,19 @@ def test_no_warning_for_large_enough_clouds(tiny):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         register(s, t, model=tiny)
+
+
+def test_colour_model_needs_features():
+    import dataclasses
+
+    cfg = preset("tiny")
+    cfg = dataclasses.replace(cfg, learner=dataclasses.replace(cfg.learner, in_features=3))
+    model = MetaRegistration(cfg).eval()
+    s, t = _clouds(150, 140)
+    with pytest.raises(ValueError, match="takes 3 feature channels per point"):
+        register(s, t, model=model)
+    g = np.random.default_rng(0)
+    r = register(s, t, model=model, source_features=g.random((150, 3)), target_features=g.random((140, 3)))
+    assert r.flow.shape == (150, 3)
+    with pytest.raises(ValueError, match=r"source_features must have shape \(150, 3\)"):
+        register(s, t, model=model, source_features=g.random((10, 3)), target_features=g.random((140, 3)))
