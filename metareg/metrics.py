@@ -351,6 +351,9 @@ def rotation_error_deg(R_pred: Tensor, R_gt: Tensor) -> Tensor:
 
     ``arccos((trace(R_gt^T R_pred) - 1) / 2)``, the cosine clamped to [-1, 1] because round-off can push
     it just outside (which would give NaN at 0 and 180 degrees). Result is in [0, 180].
+
+    Below 90 degrees the same angle comes from the chordal distance, 2 asin(|R_pred - R_gt|_F / sqrt(8)):
+    arccos is ill-conditioned near 1, so in float32 it cannot resolve angles below ~0.02 degrees.
     """
     _check_rotations(R_pred, "R_pred")
     _check_rotations(R_gt, "R_gt")
@@ -358,7 +361,9 @@ def rotation_error_deg(R_pred: Tensor, R_gt: Tensor) -> Tensor:
     # trace(A^T B) = sum_ij A_ij B_ij, cheaper than forming the product.
     trace = (R_gt * R_pred).sum(dim=(1, 2))
     cos = ((trace - 1) / 2).clamp(-1.0, 1.0)
-    return torch.rad2deg(torch.arccos(cos))
+    chord = torch.linalg.matrix_norm(R_pred - R_gt) / math.sqrt(8.0)
+    small = 2 * torch.asin(chord.clamp(max=1.0))
+    return torch.rad2deg(torch.where(cos > 0, small, torch.arccos(cos)))
 
 
 def translation_error(t_pred: Tensor, t_gt: Tensor) -> Tensor:

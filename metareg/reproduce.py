@@ -263,7 +263,8 @@ def _table1(r: Reproduction, started):
 def _table2_models(r: Reproduction):
     ds = r.p.shapes
     f3d_cfg, meta_cfg = r.config(meta=False), r.config(meta=True)
-    return ds, (f3d_cfg, r.model("f3d", ds, f3d_cfg)), (meta_cfg, r.model("meta_v128", ds, meta_cfg))
+    meta_run = f"meta_v{meta_cfg.meta.latent_dim}"  # shared with Table 1's run of the same v
+    return ds, (f3d_cfg, r.model("f3d", ds, f3d_cfg)), (meta_cfg, r.model(meta_run, ds, meta_cfg))
 
 
 def _table2(r: Reproduction, started):
@@ -299,7 +300,12 @@ def _scene_models(r: Reproduction):
         "F3D": r.config(meta=False),
         "ours": r.config(meta=True),
     }
-    runs = {"FlowNet3D EM": "em", "FlowNet3D LM": "lm", "F3D": "f3d", "ours": "meta_v128"}
+    runs = {
+        "FlowNet3D EM": "em",
+        "FlowNet3D LM": "lm",
+        "F3D": "f3d",
+        "ours": f"meta_v{configs['ours'].meta.latent_dim}",
+    }
     return ds, {name: (cfg, r.model(runs[name], ds, cfg)) for name, cfg in configs.items()}
 
 

@@ -1,0 +1,202 @@
+"""Training, resume, faults, distributed training, evaluation and the commands around them."""
+
+import dataclasses
+import math
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import torch
+
+from metareg.batching import StepBatches, eval_loader, step_loader
+from metareg.checkpoint import load_checkpoint, load_model
+from metareg.config import preset
+from metareg.data import RigidPairs
+from metareg.evaluate import evaluate, model_predictor
+from metareg.train import NonFiniteLossError, Trainer
+
+
+def _clouds(n=12, points=160, seed=0):
+    g = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        p = g.normal(size=(points, 3))
+        out.append((p / np.linalg.norm(p, axis=1, keepdims=True) * g.uniform(0.5, 1, (points, 1))).astype(np.float32))
+    return out
+
+
+def _config(steps=6, **train):
+    cfg = preset("tiny")
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=steps, batch_size=2, **train))
+
+
+def _params(model):
+    return {k: v.clone() for k, v in model.state_dict().items()}
+
+
+def test_step_batches_are_a_function_of_the_step():
+    a = list(StepBatches(10, 3, 0, 8, seed=1))
+    b = list(StepBatches(10, 3, 5, 8, seed=1))
+    assert a[5:] == b  # a resumed sampler continues exactly
+    seen = [i for batch in a[:4] for i, _ in batch][:10]
+    assert sorted(seen) == list(range(10))  # one epoch is a permutation
+    r0 = list(StepBatches(10, 2, 0, 3, seed=1, rank=0, world=2))
+    r1 = list(StepBatches(10, 2, 0, 3, seed=1, rank=1, world=2))
+    assert not {s for b in r0 for _, s in b} & {s for b in r1 for _, s in b}  # disjoint positions
+
+
+def test_batches_do_not_depend_on_worker_count():
+    data = RigidPairs(_clouds(), train=True)
+    one = [b["source"] for b in step_loader(data, 128, 64, 2, 0, 4, seed=3)]
+    two = [b["source"] for b in step_loader(data, 128, 64, 2, 0, 4, seed=3, num_workers=2)]
+    assert all(torch.equal(x, y) for x, y in zip(one, two))
+    assert one[0].shape == (2, 128, 3)  # sub-sampled to the model's input size
+
+
+def test_resume_gives_bit_identical_parameters(tmp_path):
+    data = RigidPairs(_clouds(), train=True)
+    full = Trainer(_config(6), data, tmp_path / "full", ckpt_every=3, progress=False)
+    full.fit()
+    part = Trainer(_config(6), data, tmp_path / "part", ckpt_every=3, progress=False)
+    part.fit(3)
+    resumed = Trainer(_config(6), data, tmp_path / "part", ckpt_every=3, progress=False, resume=True)
+    assert resumed.step == 3
+    resumed.fit()
+    a, b = _params(full.model), _params(resumed.model)
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])][:3]
+    # The logs of the resumed run hold each step once.
+    steps = [line.split(",")[0] for line in (tmp_path / "part" / "train.csv").read_text().splitlines()[1:]]
+    assert steps == sorted(set(steps), key=int)
+
+
+def test_resume_refuses_another_configuration(tmp_path):
+    data = RigidPairs(_clouds(), train=True)
+    Trainer(_config(2), data, tmp_path, progress=False).fit()
+    with pytest.raises(ValueError, match="different configuration"):
+        Trainer(_config(2, lr=5e-4), data, tmp_path, progress=False, resume=True)
+
+
+class _PoisonedPairs(torch.utils.data.Dataset):
+    """Rigid pairs whose items turn to NaN once ``poisoned`` is set."""
+
+    def __init__(self):
+        self.pairs = RigidPairs(_clouds(), train=True)
+        self.poisoned = False
+
+    def __len__(self):
+        return len(self.pairs)
+
+    def __getitem__(self, i):
+        item = self.pairs[i]
+        if self.poisoned:
+            item["source"] = item["source"] * float("nan")
+        return item
+
+
+def test_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path):
+    data = _PoisonedPairs()
+    trainer = Trainer(_config(8), data, tmp_path, ckpt_every=2, progress=False)
+    trainer.fit(4)
+    data.poisoned = True
+    with pytest.raises(NonFiniteLossError, match="step 4"):
+        trainer.fit()
+    state = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert state["step"] == 4
+    assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())
+    data.poisoned = False
+    resumed = Trainer(_config(8), data, tmp_path, progress=False, resume=True)
+    assert resumed.step == 4
+    resumed.fit()
+    assert resumed.step == 8
+
+
+def test_evaluation_is_deterministic_and_reports_rigid_errors(tmp_path):
+    cfg = _config(2)
+    trainer = Trainer(cfg, RigidPairs(_clouds(), train=True), tmp_path, progress=False)
+    trainer.fit()
+    model, _ = load_model(tmp_path / "checkpoint.pt")
+    test = RigidPairs(_clouds(5, seed=9), train=False)
+    a = evaluate(model_predictor(model), test, cfg, batch_size=2)
+    b = evaluate(model_predictor(model), test, cfg, batch_size=2)
+    assert a == b
+    assert a["num_samples"] == 5 and {"epe", "acc_0.05", "chamfer", "rot_err_deg", "outliers3d"} <= set(a)
+    # The ground truth itself scores perfectly.
+    perfect = evaluate(lambda batch: batch["flow"], test, cfg, batch_size=2)
+    assert perfect["epe"] == 0 and perfect["acc_0.05"] == 1 and perfect["rot_err_deg"] < 1e-3
+
+
+def test_eval_loader_subsamples_with_a_seed_per_index():
+    test = RigidPairs(_clouds(4), train=False)
+    a = [b["source"] for b in eval_loader(test, 100, 64, 2)]
+    b = [b["source"] for b in eval_loader(test, 100, 64, 3)]
+    assert torch.equal(torch.cat(a), torch.cat(b))  # batch size changes nothing
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_distributed_training_on_two_gloo_processes_keeps_ranks_identical(tmp_path):
+    script = tmp_path / "ddp.py"
+    script.write_text(
+        textwrap.dedent(
+            f"""
+            import dataclasses, sys, torch
+            sys.path.insert(0, {os.path.dirname(__file__)!r})
+            from test_train import _clouds, _config
+            from metareg.data import RigidPairs
+            from metareg.train import Trainer
+            t = Trainer(_config(3), RigidPairs(_clouds(), train=True), {str(tmp_path / "run")!r}, progress=False)
+            t.fit()
+            torch.save({{k: v for k, v in t.model.named_parameters()}}, {str(tmp_path)!r} + f"/rank{{t.rank}}.pt")
+            """
+        )
+    )
+    port = _free_port()
+    procs = []
+    for rank in range(2):
+        env = dict(os.environ, WORLD_SIZE="2", RANK=str(rank), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+        env["OMP_NUM_THREADS"] = "1"
+        procs.append(subprocess.Popen([sys.executable, str(script)], env=env))
+    assert all(p.wait(timeout=300) == 0 for p in procs)
+    r0, r1 = (torch.load(tmp_path / f"rank{r}.pt") for r in range(2))
+    assert r0.keys() == r1.keys() and all(torch.equal(r0[k], r1[k]) for k in r0)
+    single = Trainer(_config(3), RigidPairs(_clouds(), train=True), tmp_path / "single", progress=False)
+    single.fit()
+    # Two ranks see twice the data of one process: the result must differ from a 1-process run.
+    assert any(not torch.equal(r0[k], p) for k, p in single.model.named_parameters())
+    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["step"] == 3  # written by rank 0
+
+
+def test_amp_needs_cuda(tmp_path):
+    with pytest.raises(ValueError, match="CUDA"):
+        Trainer(_config(1), RigidPairs(_clouds(), train=True), tmp_path, amp="bf16", progress=False)
+
+
+def test_train_and_evaluate_commands(tmp_path, capsys):
+    from metareg.cli import main
+    from metareg.data import generate_synthshapes40
+
+    root = tmp_path / "data"
+    generate_synthshapes40(root / "synthshapes40", n_train=2, n_test=1, workers=1)
+    (root / "synthshapes40" / ".complete").write_text("2 1\n")
+    run = tmp_path / "run"
+    args = ["--preset", "tiny", "--dataset", "synthshapes40", "--data-root", str(root), "--out", str(run)]
+    assert main(["train", *args, "--steps", "2", "--val-every", "1", "--val-limit", "4"]) == 0
+    assert (run / "config.yaml").exists() and (run / "val.csv").exists()
+    capsys.readouterr()
+    out_json = tmp_path / "metrics.json"
+    cmd = ["evaluate", "--checkpoint", str(run / "checkpoint.pt"), "--data-root", str(root), "--limit", "4"]
+    assert main([*cmd, "--json", str(out_json)]) == 0
+    printed = capsys.readouterr().out
+    assert "EPE" in printed and out_json.exists()
+    assert main([*cmd, "--noise", "po"]) == 0
+    epe = float(printed.split("\n")[2].split("|")[2])
+    assert math.isfinite(epe)
