@@ -25,7 +25,8 @@ def _clouds(n=12, points=160, seed=0):
     out = []
     for _ in range(n):
         p = g.normal(size=(points, 3))
-        out.append((p / np.linalg.norm(p, axis=1, keepdims=True) * g.uniform(0.5, 1, (points, 1))).astype(np.float32))
+        radius = g.uniform(0.5, 1, (points, 1))
+        out.append((p / np.linalg.norm(p, axis=1, keepdims=True) * radius).astype(np.float32))
     return out
 
 
@@ -153,9 +154,11 @@ def test_distributed_training_on_two_gloo_processes_keeps_ranks_identical(tmp_pa
             from test_train import _clouds, _config
             from metareg.data import RigidPairs
             from metareg.train import Trainer
-            t = Trainer(_config(3), RigidPairs(_clouds(), train=True), {str(tmp_path / "run")!r}, progress=False)
+            data = RigidPairs(_clouds(), train=True)
+            t = Trainer(_config(3), data, {str(tmp_path / "run")!r}, progress=False)
             t.fit()
-            torch.save({{k: v for k, v in t.model.named_parameters()}}, {str(tmp_path)!r} + f"/rank{{t.rank}}.pt")
+            params = {{k: v for k, v in t.model.named_parameters()}}
+            torch.save(params, {str(tmp_path)!r} + f"/rank{{t.rank}}.pt")
             """
         )
     )
