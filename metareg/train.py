@@ -53,15 +53,30 @@ class TrainingStep(nn.Module):
         self.model = model
 
     def forward(self, batch: dict):
+        source_features, target_features = batch_features(batch, self.model.config)
         return registration_loss(
             self.model,
             batch["source"],
             batch["target"],
             batch.get("flow"),
             batch.get("mask"),
-            source_features=batch.get("source_color"),
-            target_features=batch.get("target_color"),
+            source_features=source_features,
+            target_features=target_features,
         )
+
+
+def batch_features(batch: dict, config: Config):
+    """The per-point features a model built with ``learner.in_features`` takes from a batch:
+    the colours when it takes 3 channels, nothing when it takes coordinates only (colour in the
+    data is then ignored, e.g. FlyingThings3D for a model that must also run on KITTI)."""
+    if config.learner.in_features == 0:
+        return None, None
+    if "source_color" not in batch:
+        raise ValueError(
+            f"The model takes {config.learner.in_features} feature channels per point, "
+            f"but the data has no colours."
+        )
+    return batch["source_color"], batch["target_color"]
 
 
 def _distributed() -> tuple[int, int]:
