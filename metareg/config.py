@@ -211,7 +211,7 @@ _CPU = Config(
         fp_widths=(128, 128),
         head_widths=(64, 3),
     ),
-    meta=MetaConfig(latent_dim=128, recon_points=512, hyper_widths=(128, 256, 256), rank=16),
+    meta=MetaConfig(latent_dim=128, recon_points=512, hyper_widths=(128, 256, 256), rank=8),
     train=TrainConfig(num_points=512),
 )
 
