@@ -20,13 +20,15 @@ features with the embedding.
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from torch import nn
 
 from .config import LearnerConfig, meta_layer_selected
 from .layers import FeaturePropagation, FlowEmbedding, MetaLinear, SetConv, SetUpConv, SharedMLP, Theta2
 
-__all__ = ["RegistrationLearner"]
+__all__ = ["RegistrationLearner", "check_pair"]
 
 
 def _layer_key(module_name: str) -> str:
@@ -44,6 +46,20 @@ def _check_input(x: torch.Tensor, name: str, channels: int) -> None:
         raise ValueError(f"{name} must have shape (B, N, {channels}), got {tuple(x.shape)}.")
     if not x.is_floating_point():
         raise ValueError(f"{name} must be a floating-point tensor, got {x.dtype}.")
+
+
+def check_pair(source: torch.Tensor, target: torch.Tensor) -> None:
+    """One clear ValueError for a source/target pair that no model can take."""
+    _check_input(source, "source", 3)
+    _check_input(target, "target", 3)
+    if source.shape[0] != target.shape[0]:
+        raise ValueError(f"source and target batch sizes differ: {source.shape[0]} vs {target.shape[0]}.")
+    for name, x in (("source", source), ("target", target)):
+        if x.shape[1] == 0:
+            raise ValueError(f"{name} is an empty cloud (shape {tuple(x.shape)}).")
+        if not torch.isfinite(x).all():
+            bad = int((~torch.isfinite(x)).any(-1).sum())
+            raise ValueError(f"{name} has {bad} points with NaN or Inf coordinates.")
 
 
 class RegistrationLearner(nn.Module):
@@ -117,8 +133,28 @@ class RegistrationLearner(nn.Module):
                 colour, required exactly when ``config.in_features`` = C > 0.
         Returns:
             (B, N, 3) flow v; the warped source is S + v.
+
+        A cloud with fewer points than set conv 1 samples (``config.npoint[0]``) is filled up by
+        repeating its points, with a warning; the flow is returned for the original points.
         """
         self._check(source, target, source_features, target_features)
+        n = source.shape[1]
+        source, source_features = self._fill(source, source_features, "source")
+        target, target_features = self._fill(target, target_features, "target")
+        return self._flow(source, target, theta_2, source_features, target_features)[:, :n]
+
+    def _fill(self, cloud, features, name):
+        need, n = self.config.npoint[0], cloud.shape[1]
+        if n >= need:
+            return cloud, features
+        warnings.warn(
+            f"{name} has {n} points but set conv 1 samples {need} centres; repeating its points to {need}.",
+            stacklevel=3,
+        )
+        idx = torch.arange(need, device=cloud.device) % n
+        return cloud[:, idx], None if features is None else features[:, idx]
+
+    def _flow(self, source, target, theta_2, source_features, target_features):
         cb = self.chunk_bytes
         # Shape descriptors of both frames with shared weights (paper g_1).
         l1_xyz1, l1_f1 = self.sa1(source, source_features, theta_2, cb)  # (B, S1, 3), (B, S1, C1)
@@ -137,17 +173,7 @@ class RegistrationLearner(nn.Module):
         return self.head(u0, theta_2)  # (B, N, 3)
 
     def _check(self, source, target, source_features, target_features) -> None:
-        _check_input(source, "source", 3)
-        _check_input(target, "target", 3)
-        if source.shape[0] != target.shape[0]:
-            raise ValueError(f"source and target batch sizes differ: {source.shape[0]} vs {target.shape[0]}.")
-        need = self.config.npoint[0]
-        for name, x in (("source", source), ("target", target)):
-            if x.shape[1] < need:
-                raise ValueError(
-                    f"{name} has {x.shape[1]} points but set conv 1 samples {need} centres; "
-                    f"give at least {need} points or lower learner.npoint."
-                )
+        check_pair(source, target)
         c = self.config.in_features
         for name, feat, cloud in (
             ("source_features", source_features, source),

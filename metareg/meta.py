@@ -20,7 +20,7 @@ from torch import nn
 
 from .config import Config, MetaConfig
 from .layers import SharedMLP, Theta2
-from .learner import RegistrationLearner
+from .learner import RegistrationLearner, check_pair
 
 __all__ = ["TaskEncoder", "HyperNetwork", "MetaRegistration", "hypernetwork_parameter_count"]
 
@@ -192,6 +192,7 @@ class MetaRegistration(nn.Module):
         """source (B, N, 3), target (B, M, 3) -> {'flow': (B, N, 3)} plus, with the meta-learner,
         the VAE outputs ('mean_s', 'log_std_s', 'latent_s', 'recon_s', the same with _g) and
         'theta_2' (layer key -> (B, out, in))."""
+        check_pair(source, target)
         out = self.encode_task(source, target) if self.meta_enabled else {}
         out["flow"] = self.learner(source, target, out.get("theta_2"), source_features, target_features)
         return out
