@@ -280,8 +280,11 @@ class Trainer:
         t0 = time.perf_counter()
         for batch in loader:
             batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
-            with self._autocast():
-                loss, terms, out = self.step_module(batch)
+            try:
+                with self._autocast():
+                    loss, terms, out = self.step_module(batch)
+            except ValueError as err:
+                raise ValueError(f"Training stopped at step {self.step}: {err}") from None
             if not torch.isfinite(loss):
                 first = int(batch.get("label", torch.tensor([-1]))[0]) if "label" in batch else None
                 raise NonFiniteLossError(

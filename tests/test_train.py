@@ -83,7 +83,7 @@ def test_resume_refuses_another_configuration(tmp_path):
 
 
 class _PoisonedPairs(torch.utils.data.Dataset):
-    """Rigid pairs whose items turn to NaN once ``poisoned`` is set."""
+    """Rigid pairs whose ground truth (or, with poisoned='source', input) turns to NaN."""
 
     def __init__(self):
         self.pairs = RigidPairs(_clouds(), train=True)
@@ -95,7 +95,8 @@ class _PoisonedPairs(torch.utils.data.Dataset):
     def __getitem__(self, i):
         item = self.pairs[i]
         if self.poisoned:
-            item["source"] = item["source"] * float("nan")
+            key = "source" if self.poisoned == "source" else "flow"
+            item[key] = item[key] * float("nan")
         return item
 
 
@@ -109,6 +110,9 @@ def test_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path):
     state = load_checkpoint(tmp_path / "checkpoint.pt")
     assert state["step"] == 4
     assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())
+    data.poisoned = "source"  # bad input data: refused before it reaches the loss
+    with pytest.raises(ValueError, match="step 4.*NaN"):
+        Trainer(_config(8), data, tmp_path, progress=False, resume=True).fit()
     data.poisoned = False
     resumed = Trainer(_config(8), data, tmp_path, progress=False, resume=True)
     assert resumed.step == 4
