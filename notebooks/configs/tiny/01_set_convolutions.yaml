@@ -1,0 +1,2 @@
+data_root: notebooks/build/data
+sizes: [2, 1]
