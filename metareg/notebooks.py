@@ -31,6 +31,7 @@ __all__ = [
     "parameter_names",
     "tiny_parameters",
     "check_parameters",
+    "load_or_reproduce",
     "notebooks",
     "prepare",
     "main",
@@ -58,6 +59,29 @@ def repo_path(path: str | os.PathLike) -> Path:
     """``path`` itself when absolute, else relative to :func:`repo_root`."""
     path = Path(path).expanduser()
     return path if path.is_absolute() else repo_root() / path
+
+
+def load_or_reproduce(
+    table: str,
+    reproduction: str = "quick",
+    data_root: str | os.PathLike = "data",
+    runs: str | os.PathLike = "runs",
+    results: str | os.PathLike = "results",
+    recompute: bool = False,
+    **kwargs,
+) -> dict:
+    """One table of :func:`metareg.reproduce.reproduce`: read from ``results/<reproduction>/<table>.json``
+    when it exists (and not ``recompute``), else reproduced, which reuses or trains the runs it needs.
+    Paths are relative to the repository root; ``kwargs`` go to :func:`~metareg.reproduce.reproduce`
+    (``device``, ``progress``)."""
+    from .reproduce import reproduce
+
+    path = repo_path(results) / reproduction / f"{table}.json"
+    if path.is_file() and not recompute:
+        print(f"loading {path} (recompute=True evaluates again)")
+        return json.loads(path.read_text())
+    paths = {"data_root": repo_path(data_root), "runs": repo_path(runs), "results": repo_path(results)}
+    return reproduce(table, reproduction, **paths, **kwargs)[table]
 
 
 # ------------------------------------------------------------------ parameters
