@@ -1,0 +1,4 @@
+reproduction: tiny
+data_root: notebooks/build/data
+runs: notebooks/build/runs
+results: notebooks/build/results
