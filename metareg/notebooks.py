@@ -33,6 +33,7 @@ __all__ = [
     "check_parameters",
     "load_or_reproduce",
     "notebooks",
+    "kernel_environment",
     "prepare",
     "main",
 ]
@@ -146,13 +147,25 @@ def notebooks(folder: str | os.PathLike | None = None, only: list[str] | None = 
     return found
 
 
+def kernel_environment(root: str | os.PathLike | None = None) -> dict:
+    """os.environ for a headless kernel: off-screen pyvista, and ``root`` first on PYTHONPATH so
+    that the kernel imports this checkout's metareg (not another installed copy)."""
+    env = dict(os.environ)
+    for k, v in HEADLESS_ENV.items():
+        env.setdefault(k, v)
+    root = str(Path(root or repo_root()).resolve())
+    parts = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p and p != root]
+    env["PYTHONPATH"] = os.pathsep.join([root, *parts])
+    return env
+
+
 def prepare(notebook: Path, out: Path, parameters: dict, execute: bool, timeout: int | None = None) -> None:
     """Inject ``parameters`` with papermill into ``out`` (and run it when ``execute``)."""
     import papermill
 
     check_parameters(notebook, parameters)
     out.parent.mkdir(parents=True, exist_ok=True)
-    os.environ.update({k: os.environ.get(k, v) for k, v in HEADLESS_ENV.items()})
+    os.environ.update(kernel_environment(repo_root(notebook.parent)))  # the kernel inherits it
     papermill.execute_notebook(
         str(notebook),
         str(out),
@@ -175,10 +188,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--full", action="store_true", help="the real experiments (default parameters)")
     parser.add_argument("--out", default=None, help="output folder (default: notebooks/build)")
     parser.add_argument("--timeout", type=int, default=None, help="per-cell timeout in seconds")
+    parser.add_argument("--folder", default=None, help="folder of the notebooks (default: <repo>/notebooks)")
     args = parser.parse_args(argv)
 
-    root = repo_root(Path(__file__).parent)
-    folder = root / "notebooks"
+    folder = Path(args.folder) if args.folder else repo_root(Path(__file__).parent) / "notebooks"
     out = Path(args.out) if args.out else folder / "build"
     todo = notebooks(folder, args.only)
     if not todo:
