@@ -41,22 +41,24 @@ class MetaLinear(nn.Module):
         nn.init.kaiming_uniform_(self.weight, a=math.sqrt(5))  # nn.Linear's default
         self.key = ""  # set by the learner: the name theta_2 is looked up under
 
-    def forward(self, x: torch.Tensor, theta_2: Theta2 | None = None) -> torch.Tensor:
-        """x: (B, ..., in) -> (B, ..., out); theta_2[self.key]: (B, out, in) if present."""
-        B = x.shape[0]
+    def weight_for(self, batch: int, theta_2: Theta2 | None = None) -> torch.Tensor:
+        """The effective weight theta_1 + theta_2 of every pair: (B, out, in)."""
         delta = None if theta_2 is None else theta_2.get(self.key)
         if delta is None:
             # Same batched-matmul path as the meta case, on a stride-0 view of theta_1: a zero
             # theta_2 then gives bit-identical outputs to no theta_2 at all.
-            w = self.weight.unsqueeze(0).expand(B, -1, -1)
-        else:
-            if delta.shape != (B, self.out_channels, self.in_channels):
-                raise ValueError(
-                    f"theta_2 for layer '{self.key}' must have shape "
-                    f"{(B, self.out_channels, self.in_channels)}, got {tuple(delta.shape)}."
-                )
-            w = self.weight + delta
-        y = torch.bmm(x.reshape(B, -1, self.in_channels), w.transpose(1, 2))
+            return self.weight.unsqueeze(0).expand(batch, -1, -1)
+        if delta.shape != (batch, self.out_channels, self.in_channels):
+            raise ValueError(
+                f"theta_2 for layer '{self.key}' must have shape "
+                f"{(batch, self.out_channels, self.in_channels)}, got {tuple(delta.shape)}."
+            )
+        return self.weight + delta
+
+    def forward(self, x: torch.Tensor, theta_2: Theta2 | None = None) -> torch.Tensor:
+        """x: (B, ..., in) -> (B, ..., out); theta_2[self.key]: (B, out, in) if present."""
+        B = x.shape[0]
+        y = torch.bmm(x.reshape(B, -1, self.in_channels), self.weight_for(B, theta_2).transpose(1, 2))
         if self.bias is not None:
             y = y + self.bias
         return y.view(*x.shape[:-1], self.out_channels)
@@ -88,16 +90,51 @@ class SharedMLP(nn.Module):
         self.out_channels = c
         self.last_is_output = last_is_output
 
-    def forward(self, x: torch.Tensor, theta_2: Theta2 | None = None) -> torch.Tensor:
-        """x: (B, ..., in) -> (B, ..., out)."""
+    def forward(
+        self, x: torch.Tensor, theta_2: Theta2 | None = None, pool_dim: int | None = None
+    ) -> torch.Tensor:
+        """x: (B, ..., in) -> (B, ..., out), max-pooled over axis ``pool_dim`` if given."""
+        return self.after_first_linear(self.layers[0](x, theta_2), theta_2, pool_dim)
+
+    def after_first_linear(
+        self, y: torch.Tensor, theta_2: Theta2 | None = None, pool_dim: int | None = None
+    ) -> torch.Tensor:
+        """The rest of the MLP, given the first layer's linear output y: (B, ..., widths[0]).
+
+        The layers below compute that first linear map more cheaply than on the concatenated
+        per-neighbour input (see :func:`_project`) and continue here.
+        """
         n = len(self.layers)
         for i, (layer, norm) in enumerate(zip(self.layers, self.norms)):
-            x = layer(x, theta_2)
-            if not (self.last_is_output and i == n - 1):
-                shape = x.shape
-                # BN over every point of every pair: the (B, ..., C) -> (P, C) view is free.
-                x = torch.relu(norm(x.reshape(-1, shape[-1])).view(shape))
-        return x
+            if i > 0:
+                y = layer(y, theta_2)
+            if self.last_is_output and i == n - 1:
+                break
+            shape = y.shape
+            # BN over every point of every pair: the (B, ..., C) -> (P, C) view is free.
+            y = norm(y.reshape(-1, shape[-1])).view(shape)
+            if pool_dim is not None and i == n - 1:
+                # ReLU is monotonic, so max-pooling first gives the same values and gradients
+                # with the last ReLU on the K-times smaller pooled tensor (out of place: the
+                # max's backward needs its output).
+                y = torch.relu(y.amax(dim=pool_dim))
+                pool_dim = None
+            else:
+                # In place: batch norm's backward needs its input, not its output.
+                y = torch.relu_(y)
+        return y if pool_dim is None else y.amax(dim=pool_dim)
+
+
+def _project(x: torch.Tensor, weight: torch.Tensor, start: int, stop: int) -> torch.Tensor:
+    """x (B, P, stop - start) times input columns start:stop of a (B, out, in) weight -> (B, P, out).
+
+    Why the layers use it: the first MLP layer of a set conv, flow embedding or set up-conv is
+    linear in a concatenation [per-neighbour part, per-query part]. Projecting each part where
+    it lives (N points or S queries) and then gathering the projections gives the same result as
+    projecting the (B, S, K, C) grouped input, with K times fewer multiply-adds for the gathered
+    part and no concatenated copy of it.
+    """
+    return torch.bmm(x, weight[:, :, start:stop].transpose(1, 2))
 
 
 class SetConv(nn.Module):
@@ -125,10 +162,16 @@ class SetConv(nn.Module):
         centre_idx = ops.farthest_point_sample(xyz, self.npoint)  # (B, S)
         centres = ops.group(xyz, centre_idx)  # (B, S, 3)
         idx = ops.ball_query(centres, xyz, self.radius, self.nsample, chunk_bytes)  # (B, S, K)
-        local = ops.group(xyz, idx) - centres.unsqueeze(2)  # (B, S, K, 3)
-        if features is not None:
-            local = torch.cat([local, ops.group(features, idx)], dim=-1)  # (B, S, K, 3 + C)
-        return centres, self.mlp(local, theta_2).amax(dim=2)
+        # First layer on [x_j - x_i, f_j] = W [x_j, f_j] - W_x x_i: projected per point and per
+        # centre, then gathered (see _project).
+        first = self.mlp.layers[0]
+        w = first.weight_for(xyz.shape[0], theta_2)  # (B, C0, 3 + C)
+        points = xyz if features is None else torch.cat([xyz, features], dim=-1)  # (B, N, 3 + C)
+        y = ops.group(_project(points, w, 0, first.in_channels), idx)  # (B, S, K, C0)
+        y = y - _project(centres, w, 0, 3).unsqueeze(2)
+        if first.bias is not None:
+            y = y + first.bias
+        return centres, self.mlp.after_first_linear(y, theta_2, pool_dim=2)
 
 
 class FlowEmbedding(nn.Module):
@@ -156,10 +199,18 @@ class FlowEmbedding(nn.Module):
         """xyz1 (B, S1, 3), xyz2 (B, S2, 3), feat1 (B, S1, C), feat2 (B, S2, C) -> (B, S1, C')."""
         k = min(self.nsample, xyz2.shape[1])
         idx = ops.knn(xyz1, xyz2, k, chunk_bytes)  # (B, S1, K)
-        offset = ops.group(xyz2, idx) - xyz1.unsqueeze(2)  # (B, S1, K, 3)
-        f1 = feat1.unsqueeze(2).expand(-1, -1, k, -1)  # (B, S1, K, C)
-        x = torch.cat([ops.group(feat2, idx), f1, offset], dim=-1)  # (B, S1, K, 2C + 3)
-        return self.mlp(x, theta_2).amax(dim=2)
+        # First layer on [f2_j, f1_i, x2_j - x1_i]: the frame-2 part W_f2 f2_j + W_x x2_j is
+        # projected at the S2 points and gathered, the frame-1 part W_f1 f1_i - W_x x1_i at the
+        # S1 points and broadcast over K (see _project).
+        first = self.mlp.layers[0]
+        w = first.weight_for(xyz1.shape[0], theta_2)  # (B, C0, 2C + 3)
+        C = feat1.shape[-1]
+        frame2 = _project(feat2, w, 0, C) + _project(xyz2, w, 2 * C, 2 * C + 3)  # (B, S2, C0)
+        frame1 = _project(feat1, w, C, 2 * C) - _project(xyz1, w, 2 * C, 2 * C + 3)  # (B, S1, C0)
+        y = ops.group(frame2, idx) + frame1.unsqueeze(2)  # (B, S1, K, C0)
+        if first.bias is not None:
+            y = y + first.bias
+        return self.mlp.after_first_linear(y, theta_2, pool_dim=2)
 
 
 class SetUpConv(nn.Module):
@@ -198,12 +249,23 @@ class SetUpConv(nn.Module):
         -> (B, S, C')."""
         k = min(self.nsample, xyz_coarse.shape[1])
         idx = ops.knn(xyz_fine, xyz_coarse, k, chunk_bytes)  # (B, S, K)
-        offset = ops.group(xyz_coarse, idx) - xyz_fine.unsqueeze(2)  # (B, S, K, 3)
-        x = torch.cat([ops.group(feat_coarse, idx), offset], dim=-1)  # (B, S, K, Cc + 3)
-        if self.mlp is not None:
-            x = self.mlp(x, theta_2)
-        x = torch.cat([x.amax(dim=2), feat_fine], dim=-1)  # (B, S, C + Cs)
-        return self.mlp2(x, theta_2)
+        if self.mlp is None:
+            offset = ops.group(xyz_coarse, idx) - xyz_fine.unsqueeze(2)  # (B, S, K, 3)
+            x = torch.cat([ops.group(feat_coarse, idx), offset], dim=-1)  # (B, S, K, Cc + 3)
+            pooled = x.amax(dim=2)
+        else:
+            coarse = torch.cat([feat_coarse, xyz_coarse], dim=-1)  # (B, T, Cc + 3)
+            # First layer on [f_j, x_j - x_i] = W [f_j, x_j] - W_x x_i: projected at the T coarse
+            # points and the S fine ones, then gathered (see _project).
+            first = self.mlp.layers[0]
+            w = first.weight_for(xyz_fine.shape[0], theta_2)  # (B, C0, Cc + 3)
+            c = coarse.shape[-1]
+            y = ops.group(_project(coarse, w, 0, c), idx)  # (B, S, K, C0)
+            y = y - _project(xyz_fine, w, c - 3, c).unsqueeze(2)
+            if first.bias is not None:
+                y = y + first.bias
+            pooled = self.mlp.after_first_linear(y, theta_2, pool_dim=2)  # (B, S, C)
+        return self.mlp2(torch.cat([pooled, feat_fine], dim=-1), theta_2)
 
 
 class FeaturePropagation(nn.Module):

@@ -15,6 +15,8 @@ features.
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 
 __all__ = [
@@ -89,13 +91,35 @@ def farthest_point_sample(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
     min_d = torch.full((B, N), float("inf"), dtype=xyz.dtype, device=xyz.device)
     batch = torch.arange(B, device=xyz.device)
     last = torch.zeros(B, dtype=torch.long, device=xyz.device)
-    for i in range(1, npoint):
-        centre = xyz[batch, last].unsqueeze(1)  # (B, 1, 3)
-        d = ((xyz - centre) ** 2).sum(-1)  # (B, N)
-        torch.minimum(min_d, d, out=min_d)
-        last = min_d.argmax(-1)
-        idx[:, i] = last
+    with _one_cpu_thread(xyz.device):
+        for i in range(1, npoint):
+            centre = xyz[batch, last].unsqueeze(1)  # (B, 1, 3)
+            d = (xyz - centre).square_().sum(-1)  # (B, N)
+            torch.minimum(min_d, d, out=min_d)
+            last = min_d.argmax(-1)
+            idx[:, i] = last
     return idx
+
+
+@contextlib.contextmanager
+def _one_cpu_thread(device: torch.device):
+    """Run the enclosed CPU ops on one intra-op thread, restoring the count afterwards.
+
+    Farthest point sampling is npoint sequential steps of a few small ops (B x N x 3 values).
+    Splitting ops that small over threads costs a synchronisation per op that exceeds the work:
+    measured on 2 cores, 5x slower per step on an idle machine and over 10x on a loaded one
+    (a descheduled thread stalls every barrier). The thread count is process-wide, so other
+    Python threads running torch ops meanwhile also run on one thread.
+    """
+    threads = torch.get_num_threads()
+    if device.type != "cpu" or threads == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 @torch.no_grad()
