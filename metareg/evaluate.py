@@ -45,10 +45,11 @@ def model_predictor(model) -> Predictor:
     """A predictor from a :class:`metareg.meta.MetaRegistration` (put in eval mode)."""
     model.eval()
 
+    from .train import batch_features
+
     def predict(batch: dict) -> torch.Tensor:
-        return model(batch["source"], batch["target"], batch.get("source_color"), batch.get("target_color"))[
-            "flow"
-        ]
+        source_features, target_features = batch_features(batch, model.config)
+        return model(batch["source"], batch["target"], source_features, target_features)["flow"]
 
     return predict
 

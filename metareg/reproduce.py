@@ -100,7 +100,8 @@ REPRO_PRESETS = {
         "flyingshapes3d",
         "kittilike",
         512,
-        sizes={"synthshapes40": (2, 1), "flyingshapes3d": (6, 3), "kittilike": (0, 2)},
+        # at least 10 training scenes: every 10th is held out for validation
+        sizes={"synthshapes40": (2, 1), "flyingshapes3d": (10, 3), "kittilike": (0, 2)},
         eval_limit=8,
         nsfp_iterations=5,
     ),
