@@ -126,7 +126,7 @@ def machine_floor(device: torch.device, reps: int = 10) -> dict:
     for _ in range(2):
         a @ b
     mm = [_timed(lambda: a @ b, device) for _ in range(reps)]
-    src = torch.randn(64 * 2**20, device=device)  # 256 MiB, far beyond any cache
+    src = torch.randn(32 * 2**20, device=device)  # 128 MiB, far beyond any cache
     dst = torch.empty_like(src)
     dst.copy_(src)
     cp = [_timed(lambda: dst.copy_(src), device) for _ in range(reps)]
@@ -391,7 +391,7 @@ def run_benchmark(
     }
     log(f"[bench] {result['device']}")
     log("[bench] machine floor (matmul, memory bandwidth)")
-    result.update(machine_floor(dev))
+    result.update(machine_floor(dev, reps=max(3, 3 * reps)))
 
     log(f"[bench] training steps at '{preset_name}' ({N} points, batch {B}): {', '.join(variants)}")
     train = time_train_steps(config, variants, dev, reps=reps, bf16=bf16, compile_mlps=compile_mlps)
@@ -415,7 +415,7 @@ def run_benchmark(
     source, target, _ = synthetic_pair(1, N, dev, seed=2)
     infer = {}
     for v in variants:
-        infer[v] = time_inference(build_model(config, v, dev), source, target, reps=max(reps, 5), bf16=bf16)
+        infer[v] = time_inference(build_model(config, v, dev), source, target, reps=2 * reps + 1, bf16=bf16)
     result[f"infer_{N}_by_model_s"] = {v: infer[v]["median"] for v in variants}
     result["infer_flops"] = {v: infer[v]["flops"] for v in variants}
     result["infer_2048_s"] = infer["meta"]["median"] if N == 2048 else None
@@ -436,8 +436,11 @@ def run_benchmark(
     else:
         result["infer_16384_s"] = result["infer_16384_peak_mb"] = None
 
+    # FLOPs of the bench preset and of every smaller one (counting a larger one means running it).
     result["preset_flops"] = {}
-    for name in ("paper", "cpu", "tiny"):
+    sizes = ("tiny", "cpu", "paper")
+    smaller = sizes[: sizes.index(preset_name) + 1] if preset_name in sizes else (preset_name,)
+    for name in reversed(smaller):
         if name == preset_name:
             result["preset_flops"][name] = {"train": train["f3d"]["flops"], "infer": infer["f3d"]["flops"]}
             continue
@@ -547,12 +550,15 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--bf16", action="store_true", help="bfloat16 autocast for forward and loss")
     p.add_argument("--compile", action="store_true", help="torch.compile the shared MLPs")
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     p.add_argument("--json", metavar="PATH", help="write every number to PATH as JSON")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Run the benchmark for parsed ``args``; prints the table (and the JSON path)."""
+    if args.threads:
+        torch.set_num_threads(args.threads)
     quick = getattr(args, "quick", False)
     throughput = None if quick or args.throughput_preset in (None, "none") else args.throughput_preset
     result = run_benchmark(

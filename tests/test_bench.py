@@ -1,0 +1,88 @@
+"""Smoke tests of the benchmark (``python -m metareg bench``) at the tiny preset: it runs, its JSON
+has every documented key, and the naive baseline is the same network. No timing is asserted."""
+
+import argparse
+import copy
+import dataclasses
+import json
+
+import pytest
+import torch
+
+from metareg import bench
+from metareg.config import preset
+from metareg.meta import MetaRegistration
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    # No timing is asserted, and on a loaded machine every multi-threaded op can stall on a
+    # descheduled thread: one thread keeps these tests fast whatever else runs.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _parse(argv):
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="command")
+    bench.add_parser(sub)
+    return parser.parse_args(argv)
+
+
+def test_bench_runs_at_tiny_and_writes_the_documented_json(tmp_path, capsys):
+    path = tmp_path / "bench.json"
+    args = _parse(
+        [
+            "bench",
+            "--preset",
+            "tiny",
+            "--reps",
+            "1",
+            "--no-kitti",
+            "--throughput-preset",
+            "none",
+            "--json",
+            str(path),
+        ]
+    )
+    assert args.func(args) == 0
+    result = json.loads(path.read_text())
+    for key in (
+        "matmul_gflops",
+        "membw_gbs",
+        "infer_2048_s",
+        "infer_16384_s",
+        "infer_16384_peak_mb",
+        "device",
+    ):
+        assert key in result
+    for key in ("train_step_s", "train_flops", "train_floor_ratio"):
+        assert set(result[key]) == {"f3d", "meta", "naive"}
+    assert all(result["train_flops"][v] > 0 for v in ("f3d", "meta", "naive"))
+    # The naive port does the per-neighbour first layers on concatenated inputs: more FLOPs.
+    assert result["train_flops"]["naive"] > result["train_flops"]["f3d"]
+    shares = result["step_shares"]["f3d"]
+    assert set(shares) >= {"sampling", "neighbour_search", "grouping"}
+    assert all(0 <= shares[k] <= 1 for k in ("sampling", "neighbour_search", "grouping"))
+    assert "training step" in capsys.readouterr().out
+
+
+def test_kitti_config_is_valid_at_16384_points():
+    config = bench.kitti_config(preset("paper"))
+    assert config.train.num_points == 16384 and config.learner.npoint == (8192, 2048, 512, 256)
+
+
+def test_naive_baseline_is_the_same_network():
+    # float64 so that the comparison is about the computation, not float32 rounding (training-mode
+    # batch norm amplifies rounding differences between the two orders of summation).
+    cfg = preset("tiny")
+    cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, enabled=False))
+    torch.manual_seed(0)
+    fast = MetaRegistration(cfg).double().train()
+    naive = bench._load_naive().make_naive(copy.deepcopy(fast))
+    s, t, _ = bench.synthetic_pair(2, 128, torch.device("cpu"))
+    s, t = s.double(), t.double()
+    torch.testing.assert_close(fast(s, t)["flow"], naive(s, t)["flow"], rtol=1e-9, atol=1e-9)
+    assert fast.state_dict().keys() == naive.state_dict().keys()
