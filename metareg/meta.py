@@ -68,7 +68,7 @@ def hypernetwork_parameter_count(config: MetaConfig, num_weights: int, mode: str
     """Parameters of f2 for ``num_weights`` (w) meta-learned weights, without building it."""
     mode = mode or config.mode
     dims = [2 * config.latent_dim, *config.hyper_widths]
-    trunk = sum(a * b + 2 * b + b for a, b in zip(dims[:-1], dims[1:]))  # FC + BN (weight, bias)
+    trunk = sum(a * b + b for a, b in zip(dims[:-1], dims[1:]))  # FC weights and biases
     hidden = dims[-1]
     if mode == "full":
         return trunk + hidden * num_weights + num_weights
@@ -105,10 +105,15 @@ class HyperNetwork(nn.Module):
                     f"meta.full_max_params = {config.full_max_params:,}; use meta.mode 'factorized' "
                     f"({factored:,} parameters at rank {config.rank}), fewer meta_layers, or raise the limit."
                 )
+        # No batch norm here, unlike the learner: with it, a pair's theta_2 depended on the other
+        # pairs of its batch in training and on running statistics in evaluation, and the learner
+        # amplified the difference layer by layer (cpu preset, 120 steps: validation EPE 6.46
+        # with f2 in training mode, 56592 in eval mode). Without it theta_2 is a function of the
+        # pair alone, the same in training and evaluation.
         layers: list[nn.Module] = []
         c = 2 * config.latent_dim
         for w in config.hyper_widths:
-            layers += [nn.Linear(c, w), nn.BatchNorm1d(w), nn.ReLU()]
+            layers += [nn.Linear(c, w), nn.ReLU()]
             c = w
         self.trunk = nn.Sequential(*layers)
         if self.mode == "full":
@@ -122,10 +127,6 @@ class HyperNetwork(nn.Module):
 
     def flat(self, latent_source: torch.Tensor, latent_target: torch.Tensor) -> torch.Tensor:
         """L_S, L_G (B, v) -> all meta-learned weights as one (B, w) tensor."""
-        if self.training and latent_source.shape[0] < 2:
-            raise ValueError(
-                "The hypernetwork's batch normalisation needs at least 2 pairs per training batch, got 1."
-            )
         h = self.trunk(torch.cat([latent_source, latent_target], dim=-1))  # (B, H)
         if self.mode == "full":
             return self.out(h)

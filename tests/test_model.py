@@ -136,10 +136,6 @@ def test_full_and_factorized_modes_give_the_same_effective_weights():
     with torch.no_grad():  # a trained-looking factorized f2, then its literal equivalent
         fact.basis.normal_(0, 0.1)
         fact.bias.normal_(0, 0.01)
-        for m in fact.trunk:
-            if isinstance(m, torch.nn.BatchNorm1d):
-                m.running_mean.normal_(0, 0.1)
-                m.running_var.uniform_(0.5, 2)
         full.trunk.load_state_dict(fact.trunk.state_dict())
         weight, bias = fact.as_full_weights()
         full.out.weight.copy_(weight)
@@ -174,12 +170,16 @@ def test_full_mode_refuses_at_paper_width_with_the_numbers():
     assert need > 2048 * w  # the last FC alone
 
 
-def test_hypernetwork_batchnorm_needs_two_pairs_while_training():
+def test_theta_2_of_a_pair_does_not_depend_on_its_batch():
     hyper = HyperNetwork(preset("tiny").meta, {"a": (2, 3)})
-    with pytest.raises(ValueError, match="at least 2 pairs"):
-        hyper(torch.randn(1, 16), torch.randn(1, 16))
+    with torch.no_grad():
+        hyper.basis.normal_()
+    zs, zg = torch.randn(4, 16), torch.randn(4, 16)
+    alone = hyper(zs[:1], zg[:1])["a"]  # a batch of one trains too
+    together = hyper(zs, zg)["a"][:1]
+    torch.testing.assert_close(alone, together)
     hyper.eval()
-    assert hyper(torch.randn(1, 16), torch.randn(1, 16))["a"].shape == (1, 2, 3)
+    torch.testing.assert_close(hyper(zs[:1], zg[:1])["a"], alone)  # and evaluates the same
 
 
 # ---------------------------------------------------------------- the task encoder
