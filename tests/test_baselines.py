@@ -1,0 +1,69 @@
+"""The other systems of the paper's tables: EM, LM, ICP, and the training-free prior."""
+
+import numpy as np
+import pytest
+import torch
+
+from metareg.baselines import icp, neural_prior
+from metareg.config import config_from_dict
+from metareg.data import euler_to_matrix
+from metareg.losses import chamfer_distance, registration_loss
+from metareg.meta import MetaRegistration
+
+
+def _rigid(B=2, N=200, seed=0):
+    g = np.random.default_rng(seed)
+    s = torch.from_numpy(g.normal(size=(B, N, 3)).astype(np.float32)) * 4
+    R = torch.from_numpy(
+        np.stack([euler_to_matrix(*np.deg2rad(g.uniform(0, 20, 3))) for _ in range(B)])
+    ).float()
+    t = torch.from_numpy(g.uniform(-0.5, 0.5, (B, 3)).astype(np.float32))
+    moved = s @ R.transpose(1, 2) + t.unsqueeze(1)
+    return s, moved, R, t
+
+
+@pytest.mark.parametrize("architecture", ["early_mixture", "late_mixture"])
+def test_mixture_baselines_train_and_predict(architecture):
+    cfg = config_from_dict(
+        {"preset": "tiny", "learner": {"architecture": architecture}, "meta": {"enabled": False}}
+    )
+    model = MetaRegistration(cfg)
+    s, t, _, _ = _rigid(N=128)
+    out = model(s, t[:, :100])  # N != M
+    assert set(out) == {"flow"} and out["flow"].shape == (2, 128, 3)
+    loss, terms, _ = registration_loss(model, s, t, t - s)
+    loss.backward()
+    assert all(p.grad is not None for p in model.parameters())
+    # EM needs to know which frame a point is from: swapping the roles changes the answer.
+    if architecture == "early_mixture":
+        model.eval()
+        assert not torch.allclose(model(s, t)["flow"], model(t, s)["flow"])
+
+
+def test_mixture_baselines_refuse_the_meta_learner():
+    with pytest.raises(ValueError, match="meta.enabled: false"):
+        config_from_dict({"preset": "tiny", "learner": {"architecture": "late_mixture"}})
+
+
+def test_icp_recovers_a_small_rigid_motion_from_shuffled_points():
+    s, moved, R, t = _rigid()
+    target = moved[:, torch.randperm(moved.shape[1])]
+    flow, R_est, t_est = icp(s, target)
+    torch.testing.assert_close(R_est, R, atol=1e-4, rtol=0)
+    torch.testing.assert_close(t_est, t, atol=1e-4, rtol=0)
+    torch.testing.assert_close(flow, moved - s, atol=1e-3, rtol=0)
+
+
+def test_icp_stops_at_the_iteration_cap():
+    s, moved, _, _ = _rigid()
+    flow, _, _ = icp(s, moved, max_iterations=1)
+    assert flow.abs().sum() > 0  # one refit happened
+
+
+def test_neural_prior_fits_each_pair_without_training_data():
+    s, moved, _, _ = _rigid(N=150)
+    before = chamfer_distance(s, moved)
+    flow = neural_prior(s, moved, iterations=80, hidden=64, layers=4)
+    after = chamfer_distance(s + flow, moved)
+    assert (after < 0.5 * before).all(), (before, after)
+    assert torch.equal(flow, neural_prior(s, moved, iterations=80, hidden=64, layers=4))  # seeded
