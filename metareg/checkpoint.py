@@ -23,7 +23,14 @@ import torch
 
 from .config import Config, config_from_dict
 
-__all__ = ["FORMAT", "save_checkpoint", "load_checkpoint", "load_model", "model_from_checkpoint"]
+__all__ = [
+    "FORMAT",
+    "save_checkpoint",
+    "load_checkpoint",
+    "load_model",
+    "model_from_checkpoint",
+    "export_model",
+]
 
 FORMAT = "metareg-checkpoint-1"
 
@@ -113,3 +120,14 @@ def load_model(path: str | Path, device: str | torch.device = "cpu", expect: Con
             if getattr(expect, part) != getattr(model.config, part):
                 raise ValueError(f"Checkpoint {path} was trained with a different {part} configuration.")
     return model.to(device).eval(), state
+
+
+def export_model(checkpoint: str | Path, out: str | Path, extra: dict | None = None) -> Path:
+    """A model-only copy of a training checkpoint (no optimiser, scheduler or random state),
+    as shipped in ``metareg/pretrained``; ``extra`` (plain data) is stored beside the weights."""
+    state = load_checkpoint(checkpoint)
+    save_checkpoint(
+        out,
+        {"config": state["config"], "model": state["model"], "step": state["step"], "extra": extra or {}},
+    )
+    return Path(out)
