@@ -304,19 +304,29 @@ def kitti_config(base: Config, nsample: tuple[int, ...] | None = None) -> Config
     return dataclasses.replace(base, learner=learner, train=train).validate()
 
 
-def _kitti_child(spec: dict) -> dict:
-    """In a fresh process: one KITTI-scale inference; its latency and the process's peak memory."""
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory (MiB). VmHWM, not getrusage's ru_maxrss: the latter
+    survives fork + exec, so a child would report its parent's peak."""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
     import resource
 
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB; macOS: bytes
+
+
+def _kitti_child(spec: dict) -> dict:
+    """In a fresh process: one KITTI-scale inference; its latency and the process's peak memory."""
     device = torch.device(spec["device"])
     config = kitti_config(preset(spec["preset"]), spec.get("nsample"))
     model = build_model(config, spec["variant"], device).eval()
     source, target, _ = synthetic_pair(1, KITTI_POINTS, device, seed=1)
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # MiB (Linux: KiB)
+    before = _peak_rss_mb()
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     result = time_inference(model, source, target, reps=spec["reps"], bf16=spec["bf16"])
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    peak = _peak_rss_mb()
     out = {"latency": result, "peak_rss_mb": peak, "rss_before_mb": before}
     if device.type == "cuda":
         out["peak_cuda_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
