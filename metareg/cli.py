@@ -180,9 +180,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_reproduce)
 
+    from . import bench
     from .register import add_parser as add_register_parser
 
     add_register_parser(sub)
+    bench.add_parser(sub)
     return parser
 
 
