@@ -108,6 +108,16 @@ REPRO_PRESETS = {
 }
 
 
+def _logged_seconds(path: Path) -> float | None:
+    """Wall-clock seconds of a run's training as its train.csv logged them (None if unknown)."""
+    if not path.exists():
+        return None
+    import csv
+
+    rows = list(csv.DictReader(path.open()))
+    return round(float(rows[-1]["seconds"]), 1) if rows else None
+
+
 class Reproduction:
     """Shared state of one ``reproduce`` invocation."""
 
@@ -165,6 +175,7 @@ class Reproduction:
                     "steps": state["step"],
                     "checkpoint": str(ckpt),
                     "reused": True,
+                    "train_seconds": _logged_seconds(out / "train.csv"),
                 }
                 return model_from_checkpoint(state, ckpt).to(self.device).eval()
             if same:
@@ -232,7 +243,13 @@ class Reproduction:
             f"{self.p.lr_decay_steps} steps",
             f"- compute: {self.device} ({platform.processor() or platform.machine()}, "
             f"{torch.get_num_threads()} threads), torch {torch.__version__}, "
-            f"{time.perf_counter() - started:.0f} s for this table including any training",
+            f"{time.perf_counter() - started:.0f} s for this table in this invocation",
+            *[
+                f"- run `{name}`: {info['steps']} steps"
+                + (f", {info['train_seconds']:.0f} s of training" if info.get("train_seconds") else "")
+                + (" (trained earlier, reused)" if info.get("reused") else "")
+                for name, info in self.trained.items()
+            ],
         ]
         out = {
             "table": table,
