@@ -14,7 +14,7 @@ from metareg.io import write_points
 here = Path(__file__).resolve().parent
 rng = np.random.default_rng(7)
 mesh = make_mesh("toilet", rng)
-mesh.vertices = (mesh.vertices - mesh.vertices.mean(0)) * 400.0  # about 0.8 m tall, in mm
+mesh.vertices = (mesh.vertices - mesh.vertices.mean(0)) * 400.0  # about 0.3 m across, in mm
 mesh.export(here / "toilet_mesh.stl")
 scan, _ = mesh.sample(3000, return_index=True)
 R = euler_to_matrix(*np.deg2rad([20.0, 35.0, 10.0]))
