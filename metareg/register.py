@@ -564,15 +564,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m metareg.register SOURCE TARGET ...``, the same command without the package CLI."""
-    parser = argparse.ArgumentParser(prog="python -m metareg")
-    add_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["register", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return args.func(args)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    """``python -m metareg.register SOURCE TARGET ...``: the same as ``python -m metareg register``."""
+    from .cli import main as cli_main
+
+    return cli_main(["register", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":  # pragma: no cover
