@@ -154,15 +154,18 @@ def step_loader(
 ) -> DataLoader:
     """The training loader: one batch per step from ``start_step`` on (see :class:`StepBatches`)."""
     sampler = StepBatches(len(dataset), batch, start_step, total_steps, seed, rank, world)
+    return _loader(dataset, num_points, min_points, sampler, num_workers)
+
+
+def _loader(dataset, num_points: int, min_points: int, batches, num_workers: int) -> DataLoader:
     return DataLoader(
         SeededItems(dataset, num_points, min_points),
-        batch_sampler=sampler,
+        batch_sampler=batches,
         num_workers=num_workers,
         collate_fn=collate_pairs,
         # A private generator: creating the iterator must not draw from the global RNG, or a
         # resumed run would shift every later random number.
         generator=torch.Generator(),
-        persistent_workers=False,
     )
 
 
@@ -172,10 +175,4 @@ def eval_loader(
     """Evaluation loader: every item in order, sub-sampled with a seed fixed per index."""
     keys = [(i, mix_seed(seed, 2, i)) for i in range(len(dataset))]
     batches = [keys[i : i + batch] for i in range(0, len(keys), batch)]
-    return DataLoader(
-        SeededItems(dataset, num_points, min_points),
-        batch_sampler=batches,
-        num_workers=num_workers,
-        collate_fn=collate_pairs,
-        generator=torch.Generator(),
-    )
+    return _loader(dataset, num_points, min_points, batches, num_workers)

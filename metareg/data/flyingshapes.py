@@ -281,6 +281,17 @@ def _write_scene(args):
     return path
 
 
+def run_jobs(fn, jobs: list, workers: int | None = None) -> None:
+    """Run ``fn`` on every job, in a process pool when more than one worker is asked for
+    (default: one per core); each job writes its own file, so order does not matter."""
+    workers = workers if workers is not None else min(len(jobs), os.cpu_count() or 1)
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as ex:
+            list(ex.map(fn, jobs, chunksize=4))
+    else:
+        list(map(fn, jobs))
+
+
 def generate_flyingshapes3d(
     root,
     n_train: int = 200,
@@ -299,10 +310,5 @@ def generate_flyingshapes3d(
         for sid, (pre, n) in enumerate((("TRAIN", n_train), ("TEST", n_test)))
         for i in range(n)
     ]
-    workers = workers if workers is not None else min(len(jobs), os.cpu_count() or 1)
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as ex:
-            list(ex.map(_write_scene, jobs, chunksize=4))
-    else:
-        list(map(_write_scene, jobs))
+    run_jobs(_write_scene, jobs, workers)
     return str(root)

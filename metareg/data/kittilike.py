@@ -16,11 +16,19 @@ Default 200 'train' + 50 'test' scenes go to root/train and root/test.
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from .flyingshapes import TwoFrameScene, apply, box_part, quad, render_two_frames, rigid, synth_object_parts
+from .flyingshapes import (
+    TwoFrameScene,
+    apply,
+    box_part,
+    quad,
+    render_two_frames,
+    rigid,
+    run_jobs,
+    synth_object_parts,
+)
 from .synthshapes import MODELNET40_CATEGORIES
 
 SENSOR_HEIGHT = 1.73
@@ -128,10 +136,5 @@ def generate_kittilike(
     for sid, (split, n) in enumerate((("train", n_train), ("test", n_test))):
         os.makedirs(os.path.join(root, split), exist_ok=True)
         jobs += [(os.path.join(root, split, f"{i:06d}.npz"), [seed, sid, i], beams) for i in range(n)]
-    workers = workers if workers is not None else min(len(jobs), os.cpu_count() or 1)
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as ex:
-            list(ex.map(_write_scene, jobs, chunksize=4))
-    else:
-        list(map(_write_scene, jobs))
+    run_jobs(_write_scene, jobs, workers)
     return str(root)
