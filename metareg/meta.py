@@ -134,11 +134,12 @@ class HyperNetwork(nn.Module):
 
     def unflatten(self, flat: torch.Tensor) -> Theta2:
         """(B, w) -> {layer key: (B, out, in)}, in ``layer_shapes`` order."""
-        theta_2, start = {}, 0
-        for key, (o, i) in self.layer_shapes.items():
-            theta_2[key] = flat[:, start : start + o * i].view(-1, o, i)
-            start += o * i
-        return theta_2
+        shapes = self.layer_shapes
+        # One split rather than a slice per layer: a slice's backward writes a zero-filled
+        # (B, w) gradient for every layer (half of a cpu-preset step's time went to those fills),
+        # the split's backward concatenates the layer gradients once.
+        parts = torch.split(flat, [o * i for o, i in shapes.values()], dim=1)
+        return {key: part.view(-1, o, i) for (key, (o, i)), part in zip(shapes.items(), parts)}
 
     def forward(self, latent_source: torch.Tensor, latent_target: torch.Tensor) -> Theta2:
         """L_S, L_G (B, v) -> theta_2 {layer key: (B, out, in)}."""
