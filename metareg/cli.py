@@ -115,6 +115,7 @@ def _reproduce(args) -> int:
         results=args.results,
         device=args.device,
         progress=not args.no_progress,
+        jobs=args.jobs,
     )
     return 0
 
@@ -178,6 +179,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--results", default="results")
     p.add_argument("--device", default="cpu")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="trainings run side by side on CPU (default: the number of CPU cores; 1 on a GPU)",
+    )
     p.set_defaults(func=_reproduce)
 
     from . import bench

@@ -9,6 +9,10 @@ Presets of a reproduction:
     tiny   the ``tiny`` model on a sliver of synthetic data: exercises every code path in
            seconds (tests and CI); its numbers mean nothing.
 
+The trainings a table needs run side by side, in up to ``jobs`` processes (default: one per CPU
+core, each with its share of the threads; 1 on a GPU): on two cores, two one-thread trainings
+finish well before the same two trained one after the other on two threads.
+
 Runs live in ``runs/<preset>/<dataset>/<model>`` and are reused when their checkpoint has the
 same configuration and has finished (or resumed when it has not). Results go to
 ``results/<preset>/<table>.md`` and ``.json``: our numbers beside the paper's, with the
@@ -17,7 +21,10 @@ settings, data and compute used. Nothing here looks at the paper's numbers to ch
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import multiprocessing
+import os
 import platform
 import time
 from pathlib import Path
@@ -121,7 +128,9 @@ def _logged_seconds(path: Path) -> float | None:
 class Reproduction:
     """Shared state of one ``reproduce`` invocation."""
 
-    def __init__(self, name, data_root="data", runs="runs", results="results", device="cpu", progress=True):
+    def __init__(
+        self, name, data_root="data", runs="runs", results="results", device="cpu", progress=True, jobs=None
+    ):
         if name not in REPRO_PRESETS:
             raise ValueError(
                 f"Unknown reproduction preset '{name}'; expected one of {', '.join(REPRO_PRESETS)}."
@@ -129,6 +138,16 @@ class Reproduction:
         self.name, self.p = name, REPRO_PRESETS[name]
         self.data_root, self.runs, self.results = Path(data_root), Path(runs) / name, Path(results) / name
         self.device, self.progress = device, progress
+        # Trainings run side by side in `jobs` processes (CPU only): on two cores two one-thread
+        # trainings finish sooner than the same two one after the other on two threads.
+        if jobs is None:
+            jobs = (os.cpu_count() or 1) if torch.device(device).type == "cpu" else 1
+        if jobs < 1:
+            raise ValueError(f"jobs must be at least 1, got {jobs}.")
+        if jobs > 1 and torch.device(device).type != "cpu":
+            raise ValueError("Parallel trainings (jobs > 1) are for CPU; on a GPU use jobs = 1.")
+        self.jobs = jobs
+        self.paths = {"data_root": str(data_root), "runs": str(runs), "results": str(results)}
         self.trained: dict[str, dict] = {}
 
     # -------------------------------------------------------------- configuration
@@ -169,6 +188,8 @@ class Reproduction:
         if ckpt.exists():
             state = load_checkpoint(ckpt)
             same = config_from_dict(state["config"]) == config
+            if same and state["step"] >= config.train.steps and f"{dataset}/{run}" in self.trained:
+                return model_from_checkpoint(state, ckpt).to(self.device).eval()  # trained by models()
             if same and state["step"] >= config.train.steps:
                 print(f"[{run}] reusing {ckpt} ({state['step']} steps)", flush=True)
                 self.trained[f"{dataset}/{run}"] = {
@@ -210,6 +231,36 @@ class Reproduction:
         }
         return trainer.model.eval()
 
+    def _finished(self, run: str, dataset: str, config: Config) -> bool:
+        ckpt = self.runs / dataset / run / "checkpoint.pt"
+        if not ckpt.exists():
+            return False
+        state = load_checkpoint(ckpt)
+        return config_from_dict(state["config"]) == config and state["step"] >= config.train.steps
+
+    def models(self, specs: list[tuple[str, str, Config]]) -> list:
+        """Trained models for (run, dataset, config) specs; the missing ones are trained in up to
+        ``jobs`` processes at once, each with its share of the intra-op threads."""
+        todo = [spec for spec in specs if not self._finished(*spec)]
+        jobs = min(self.jobs, len(todo))
+        if jobs > 1:
+            for _, dataset, config in todo:  # generate data once, before the workers start
+                self.data(dataset, config)
+            threads = max(1, torch.get_num_threads() // jobs)
+            names = ", ".join(run for run, _, _ in todo)
+            print(f"training {names} in {jobs} processes, {threads} thread(s) each", flush=True)
+            ctx = multiprocessing.get_context("spawn")
+            with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+                futures = [
+                    pool.submit(
+                        _train_in_process, self.name, self.paths, run, dataset, config.to_dict(), threads
+                    )
+                    for run, dataset, config in todo
+                ]
+                for future in futures:
+                    self.trained.update(future.result())
+        return [self.model(*spec) for spec in specs]
+
     # -------------------------------------------------------------- evaluation
     def evaluate(
         self, predictor, dataset: str, config: Config, noise=None, num_points=None, batch=None, limit=None
@@ -242,7 +293,8 @@ class Reproduction:
             f"- model preset `{self.p.model}`, {self.p.steps} training steps, lr decay x0.7 every "
             f"{self.p.lr_decay_steps} steps",
             f"- compute: {self.device} ({platform.processor() or platform.machine()}, "
-            f"{torch.get_num_threads()} threads), torch {torch.__version__}, "
+            f"{torch.get_num_threads()} threads, trainings in up to {self.jobs} processes), "
+            f"torch {torch.__version__}, "
             f"{time.perf_counter() - started:.0f} s for this table in this invocation",
             *[
                 f"- run `{name}`: {info['steps']} steps"
@@ -268,12 +320,19 @@ class Reproduction:
         return out
 
 
+def _train_in_process(name, paths, run, dataset, config, threads) -> dict:
+    """Worker of :meth:`Reproduction.models`: train one run, return its bookkeeping."""
+    torch.set_num_threads(threads)
+    r = Reproduction(name, **paths, progress=False, jobs=1)
+    r.model(run, dataset, config_from_dict(config))
+    return r.trained
+
+
 def _table1(r: Reproduction, started):
     rows, ds = {}, r.p.shapes
-    for v in (32, 64, 128, 256, 512):
-        cfg = r.config(meta=True, latent_dim=v)
-        model = r.model(f"meta_v{v}", ds, cfg)
-        rows[f"ours v={v}"] = r.evaluate(model_predictor(model), ds, cfg)
+    specs = [(f"meta_v{v}", ds, r.config(meta=True, latent_dim=v)) for v in (32, 64, 128, 256, 512)]
+    for (_, _, cfg), model in zip(specs, r.models(specs)):
+        rows[f"ours v={cfg.meta.latent_dim}"] = r.evaluate(model_predictor(model), ds, cfg)
     notes = [f"data: {ds}, trained on labels 0-19 (train split), tested on labels 20-39 (test split)"]
     return r.write("table1", rows, notes, started)
 
@@ -282,7 +341,8 @@ def _table2_models(r: Reproduction):
     ds = r.p.shapes
     f3d_cfg, meta_cfg = r.config(meta=False), r.config(meta=True)
     meta_run = f"meta_v{meta_cfg.meta.latent_dim}"  # shared with Table 1's run of the same v
-    return ds, (f3d_cfg, r.model("f3d", ds, f3d_cfg)), (meta_cfg, r.model(meta_run, ds, meta_cfg))
+    f3d, meta = r.models([("f3d", ds, f3d_cfg), (meta_run, ds, meta_cfg)])
+    return ds, (f3d_cfg, f3d), (meta_cfg, meta)
 
 
 def _table2(r: Reproduction, started):
@@ -324,7 +384,8 @@ def _scene_models(r: Reproduction):
         "F3D": "f3d",
         "ours": f"meta_v{configs['ours'].meta.latent_dim}",
     }
-    return ds, {name: (cfg, r.model(runs[name], ds, cfg)) for name, cfg in configs.items()}
+    models = r.models([(runs[name], ds, cfg) for name, cfg in configs.items()])
+    return ds, {name: (cfg, model) for (name, cfg), model in zip(configs.items(), models)}
 
 
 def _table4(r: Reproduction, started):
