@@ -112,17 +112,29 @@ class SharedMLP(nn.Module):
                 break
             shape = y.shape
             # BN over every point of every pair: the (B, ..., C) -> (P, C) view is free.
-            y = norm(y.reshape(-1, shape[-1])).view(shape)
+            y = norm(y.reshape(-1, shape[-1]))
             if pool_dim is not None and i == n - 1:
                 # ReLU is monotonic, so max-pooling first gives the same values and gradients
-                # with the last ReLU on the K-times smaller pooled tensor (out of place: the
-                # max's backward needs its output).
-                y = torch.relu(y.amax(dim=pool_dim))
+                # with the last ReLU on the K-times smaller pooled tensor.
+                y = torch.relu(max_pool(y.view(shape), pool_dim))
                 pool_dim = None
             else:
-                # In place: batch norm's backward needs its input, not its output.
-                y = torch.relu_(y)
-        return y if pool_dim is None else y.amax(dim=pool_dim)
+                # In place (batch norm's backward needs its input, not its output), and on the
+                # BN output itself: an in-place op on a view makes autograd clone the whole
+                # gradient in the backward pass.
+                y = torch.relu_(y).view(shape)
+        return y if pool_dim is None else max_pool(y, pool_dim)
+
+
+def max_pool(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """Max over ``dim``, with the gradient routed to one maximal entry.
+
+    Why not ``amax``: its backward converts a (..., K, C) comparison mask to floats twice, 3-4x
+    the time of ``max``'s scatter. They differ only on ties, which here are the repeated
+    neighbours of a padded ball query: identical copies of one point, so whichever copy takes
+    the gradient, every parameter receives the same gradient.
+    """
+    return x.max(dim=dim).values
 
 
 def _project(x: torch.Tensor, weight: torch.Tensor, start: int, stop: int) -> torch.Tensor:
@@ -252,7 +264,7 @@ class SetUpConv(nn.Module):
         if self.mlp is None:
             offset = ops.group(xyz_coarse, idx) - xyz_fine.unsqueeze(2)  # (B, S, K, 3)
             x = torch.cat([ops.group(feat_coarse, idx), offset], dim=-1)  # (B, S, K, Cc + 3)
-            pooled = x.amax(dim=2)
+            pooled = max_pool(x, 2)
         else:
             coarse = torch.cat([feat_coarse, xyz_coarse], dim=-1)  # (B, T, Cc + 3)
             # First layer on [f_j, x_j - x_i] = W [f_j, x_j] - W_x x_i: projected at the T coarse

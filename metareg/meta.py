@@ -43,7 +43,7 @@ class TaskEncoder(nn.Module):
 
     def encode(self, cloud: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """cloud (B, N, 3) -> mean (B, v), log-std (B, v)."""
-        g = self.pointnet(cloud).amax(dim=1)  # (B, C): max-pool over points
+        g = self.pointnet(cloud, pool_dim=1)  # (B, C): max-pool over points
         return self.mean(g), self.log_std(g)
 
     def sample(self, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
