@@ -86,3 +86,29 @@ def test_naive_baseline_is_the_same_network():
     s, t = s.double(), t.double()
     torch.testing.assert_close(fast(s, t)["flow"], naive(s, t)["flow"], rtol=1e-9, atol=1e-9)
     assert fast.state_dict().keys() == naive.state_dict().keys()
+
+
+def test_naive_baseline_has_the_same_gradients_with_padded_balls():
+    # The fast layers max-pool with `max` (gradient to one maximal neighbour), the naive port with
+    # `amax` (gradient split among ties). Ties are the repeated neighbours of a padded ball query,
+    # copies of one point, so every parameter must get the same gradient. The cloud is spread
+    # over 40 m so that most of the tiny preset's balls (radius 3) are padded.
+    cfg = preset("tiny")
+    cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, enabled=False))
+    torch.manual_seed(0)
+    fast = MetaRegistration(cfg).double().train()
+    naive = bench._load_naive().make_naive(copy.deepcopy(fast))
+    s, t, _ = bench.synthetic_pair(2, 128, torch.device("cpu"))
+    s, t = 10 * s.double(), 10 * t.double()
+    from metareg import ops
+
+    idx = ops.ball_query(s[:, :64], s, cfg.learner.radius[0], cfg.learner.nsample[0])
+    assert (idx[..., 1:] == idx[..., :1]).any(), "no padded ball: the test would not test ties"
+    grads = []
+    for model in (fast, naive):
+        model.zero_grad()
+        model(s, t)["flow"].square().sum().backward()
+        grads.append({n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None})
+    assert grads[0].keys() == grads[1].keys() and grads[0]
+    for name, g in grads[0].items():
+        torch.testing.assert_close(g, grads[1][name], rtol=1e-7, atol=1e-9, msg=name)
