@@ -43,6 +43,7 @@ from . import ops
 from .config import Config, preset
 from .losses import registration_loss
 from .meta import MetaRegistration
+from .train import make_optimizer
 
 __all__ = [
     "KITTI_LEARNER",
@@ -206,7 +207,7 @@ def time_train_steps(
         model = build_model(config, v, device).train()
         if compile_mlps:
             _compile_mlps(model)
-        opt = torch.optim.Adam(model.parameters(), lr=config.train.lr)
+        opt = make_optimizer(model, config.train.lr)
         step = lambda m=model, o=opt: _train_step(m, o, source, target, flow, bf16)  # noqa: E731
         runs[v] = {"step": step, "flops": count_flops(step), "times": []}  # also the warm-up
     for _ in range(reps):
@@ -266,7 +267,7 @@ def step_shares(config: Config, variant: str, device: torch.device) -> dict:
     from torch.profiler import ProfilerActivity, profile
 
     model = build_model(config, variant, device).train()
-    opt = torch.optim.Adam(model.parameters(), lr=config.train.lr)
+    opt = make_optimizer(model, config.train.lr)
     source, target, flow = synthetic_pair(config.train.batch_size, config.train.num_points, device)
     _train_step(model, opt, source, target, flow)  # warm-up
     target_module = _load_naive() if variant == "naive" else ops
@@ -457,7 +458,7 @@ def run_benchmark(
         c = preset(name)
         m = build_model(c, "f3d", dev).train()
         s, t, f = synthetic_pair(c.train.batch_size, c.train.num_points, dev)
-        opt = torch.optim.Adam(m.parameters())
+        opt = make_optimizer(m, 1e-3)
         tr = count_flops(lambda m=m, o=opt, s=s, t=t, f=f: _train_step(m, o, s, t, f))
         s1, t1, _ = synthetic_pair(1, c.train.num_points, dev)
         m.eval()
