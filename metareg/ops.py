@@ -68,7 +68,7 @@ def square_distance(query: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         points.transpose(1, 2),
         alpha=-2.0,
     )
-    d = d + (query * query).sum(-1).unsqueeze(-1)  # (B, S, N)
+    d.add_((query * query).sum(-1).unsqueeze(-1))  # (B, S, N), in place: no second S x N buffer
     return d.clamp_min_(0.0)
 
 
@@ -208,7 +208,10 @@ def knn(
     step = _query_chunk(B, N, chunk_bytes)
     for s in range(0, S, step):
         d = square_distance(query[:, s : s + step], points)
-        dk, ik = d.topk(k, dim=-1, largest=False, sorted=True)
+        if k == 1:  # min is 1.5x faster than topk for the nearest neighbour (Chamfer distances)
+            dk, ik = (t.unsqueeze(-1) for t in d.min(dim=-1))
+        else:
+            dk, ik = d.topk(k, dim=-1, largest=False, sorted=True)
         idx_out.append(ik)
         d_out.append(dk)
     idx = torch.cat(idx_out, dim=1)
