@@ -197,6 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from .train import keep_freed_memory
+
+    keep_freed_memory()  # see its docstring: halves a paper-width training step on a CPU
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError) as err:

@@ -322,6 +322,9 @@ class Reproduction:
 
 def _train_in_process(name, paths, run, dataset, config, threads) -> dict:
     """Worker of :meth:`Reproduction.models`: train one run, return its bookkeeping."""
+    from .train import keep_freed_memory
+
+    keep_freed_memory()
     torch.set_num_threads(threads)
     r = Reproduction(name, **paths, progress=False, jobs=1)
     r.model(run, dataset, config_from_dict(config))

@@ -37,7 +37,7 @@ from .losses import registration_loss
 from .meta import MetaRegistration
 from .metrics import flow_metrics
 
-__all__ = ["Trainer", "TrainingStep", "NonFiniteLossError", "make_optimizer"]
+__all__ = ["Trainer", "TrainingStep", "NonFiniteLossError", "make_optimizer", "keep_freed_memory"]
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -84,6 +84,29 @@ def make_optimizer(model: nn.Module, lr: float) -> torch.optim.Adam:
     instead of one per arithmetic op. At the paper width the factorized hypernetwork holds 67 M
     basis weights, and the unfused update of those alone took 0.23 s of a step (fused 0.04 s)."""
     return torch.optim.Adam(model.parameters(), lr=lr, fused=True)
+
+
+def keep_freed_memory() -> bool:
+    """Make glibc's malloc keep freed memory for reuse instead of returning it to the system.
+
+    Why: glibc serves every block above 32 MB with its own mmap and unmaps it when freed, so a
+    training step at the paper width, whose activations are such blocks, page-faulted 2.5
+    million fresh pages (about 10 GB) every step, and the faults cost as much as the arithmetic
+    (an F3D step on 2 cores: 11-12 s, with this setting 5.6-6 s). With it the process keeps its
+    peak footprint between steps. The setting is process-wide, so the command-line entry points
+    call it (and so should a script that trains); it returns False where the C library is not
+    glibc and nothing changed.
+    """
+    import ctypes
+    import ctypes.util
+    import platform
+
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    libc = ctypes.CDLL(ctypes.util.find_library("c"))
+    m_trim_threshold, m_mmap_max = -1, -4  # mallopt parameters, <malloc.h>
+    # No mmap-served blocks (everything from the heap), and never trim the heap's free top.
+    return bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 2**31 - 1))
 
 
 def _distributed() -> tuple[int, int]:

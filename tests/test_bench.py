@@ -5,6 +5,7 @@ import argparse
 import copy
 import dataclasses
 import json
+import platform
 
 import pytest
 import torch
@@ -112,3 +113,20 @@ def test_naive_baseline_has_the_same_gradients_with_padded_balls():
     assert grads[0].keys() == grads[1].keys() and grads[0]
     for name, g in grads[0].items():
         torch.testing.assert_close(g, grads[1][name], rtol=1e-7, atol=1e-9, msg=name)
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's malloc only")
+def test_keep_freed_memory_stops_refaulting_large_blocks():
+    # A freed 64 MB block comes back without page faults (glibc would unmap and refault it).
+    import resource
+
+    from metareg.train import keep_freed_memory
+
+    assert keep_freed_memory()
+    pages = 64 * 2**20 // resource.getpagesize()
+    torch.ones(16 * 2**20)  # first touch: the heap grows to hold it
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(5):
+        torch.ones(16 * 2**20)  # 64 MB, written, freed
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    assert faults < pages // 2, f"{faults} page faults for 5 reuses of a {pages}-page block"
