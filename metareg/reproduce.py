@@ -188,16 +188,15 @@ class Reproduction:
         if ckpt.exists():
             state = load_checkpoint(ckpt)
             same = config_from_dict(state["config"]) == config
-            if same and state["step"] >= config.train.steps and f"{dataset}/{run}" in self.trained:
-                return model_from_checkpoint(state, ckpt).to(self.device).eval()  # trained by models()
             if same and state["step"] >= config.train.steps:
-                print(f"[{run}] reusing {ckpt} ({state['step']} steps)", flush=True)
-                self.trained[f"{dataset}/{run}"] = {
-                    "steps": state["step"],
-                    "checkpoint": str(ckpt),
-                    "reused": True,
-                    "train_seconds": _logged_seconds(out / "train.csv"),
-                }
+                if f"{dataset}/{run}" not in self.trained:  # else models() trained it just now
+                    print(f"[{run}] reusing {ckpt} ({state['step']} steps)", flush=True)
+                    self.trained[f"{dataset}/{run}"] = {
+                        "steps": state["step"],
+                        "checkpoint": str(ckpt),
+                        "reused": True,
+                        "train_seconds": _logged_seconds(out / "train.csv"),
+                    }
                 return model_from_checkpoint(state, ckpt).to(self.device).eval()
             if same:
                 resume = True
@@ -241,7 +240,9 @@ class Reproduction:
     def models(self, specs: list[tuple[str, str, Config]]) -> list:
         """Trained models for (run, dataset, config) specs; the missing ones are trained in up to
         ``jobs`` processes at once, each with its share of the intra-op threads."""
-        todo = [spec for spec in specs if not self._finished(*spec)]
+        # Only parallel training needs to know beforehand which runs are missing; with one job,
+        # model() finds out itself and each checkpoint is read once.
+        todo = [spec for spec in specs if not self._finished(*spec)] if self.jobs > 1 else []
         jobs = min(self.jobs, len(todo))
         if jobs > 1:
             for _, dataset, config in todo:  # generate data once, before the workers start

@@ -75,16 +75,21 @@ def test_kitti_config_is_valid_at_16384_points():
     assert config.train.num_points == 16384 and config.learner.npoint == (8192, 2048, 512, 256)
 
 
-def test_naive_baseline_is_the_same_network():
-    # float64 so that the comparison is about the computation, not float32 rounding (training-mode
-    # batch norm amplifies rounding differences between the two orders of summation).
+def _fast_and_naive(scale: float):
+    """The tiny F3D and its naive port with the same weights, in float64 so that comparisons are
+    about the computation, not float32 rounding (training-mode batch norm amplifies rounding
+    differences between the two orders of summation); and a pair of clouds scaled by ``scale``."""
     cfg = preset("tiny")
     cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, enabled=False))
     torch.manual_seed(0)
     fast = MetaRegistration(cfg).double().train()
     naive = bench._load_naive().make_naive(copy.deepcopy(fast))
     s, t, _ = bench.synthetic_pair(2, 128, torch.device("cpu"))
-    s, t = s.double(), t.double()
+    return fast, naive, scale * s.double(), scale * t.double()
+
+
+def test_naive_baseline_is_the_same_network():
+    fast, naive, s, t = _fast_and_naive(scale=1.0)
     torch.testing.assert_close(fast(s, t)["flow"], naive(s, t)["flow"], rtol=1e-9, atol=1e-9)
     assert fast.state_dict().keys() == naive.state_dict().keys()
 
@@ -94,16 +99,11 @@ def test_naive_baseline_has_the_same_gradients_with_padded_balls():
     # `amax` (gradient split among ties). Ties are the repeated neighbours of a padded ball query,
     # copies of one point, so every parameter must get the same gradient. The cloud is spread
     # over 40 m so that most of the tiny preset's balls (radius 3) are padded.
-    cfg = preset("tiny")
-    cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, enabled=False))
-    torch.manual_seed(0)
-    fast = MetaRegistration(cfg).double().train()
-    naive = bench._load_naive().make_naive(copy.deepcopy(fast))
-    s, t, _ = bench.synthetic_pair(2, 128, torch.device("cpu"))
-    s, t = 10 * s.double(), 10 * t.double()
+    fast, naive, s, t = _fast_and_naive(scale=10.0)
     from metareg import ops
 
-    idx = ops.ball_query(s[:, :64], s, cfg.learner.radius[0], cfg.learner.nsample[0])
+    c = fast.config.learner
+    idx = ops.ball_query(s[:, :64], s, c.radius[0], c.nsample[0])
     assert (idx[..., 1:] == idx[..., :1]).any(), "no padded ball: the test would not test ties"
     grads = []
     for model in (fast, naive):

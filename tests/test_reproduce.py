@@ -16,15 +16,15 @@ def _params(runs):
 def test_parallel_trainings_match_sequential(tmp_path, monkeypatch):
     data = tmp_path / "data"
     paths = {"data_root": data, "progress": False}
+    threads = torch.get_num_threads()
     monkeypatch.setattr(torch, "get_num_threads", lambda: 2)  # two workers with one thread each
     reproduce("table2", "tiny", runs=tmp_path / "par", results=tmp_path / "rp", jobs=2, **paths)
-    threads = torch.get_num_threads
     monkeypatch.undo()
     torch.set_num_threads(1)  # the workers' thread count, so that both runs round alike
     try:
         reproduce("table2", "tiny", runs=tmp_path / "seq", results=tmp_path / "rs", jobs=1, **paths)
     finally:
-        torch.set_num_threads(threads())
+        torch.set_num_threads(threads)
     par, seq = _params(tmp_path / "par"), _params(tmp_path / "seq")
     assert sorted(par) == ["f3d", "meta_v16"] and sorted(seq) == sorted(par)
     for run in par:
