@@ -13,8 +13,9 @@ Keys are assigned by :meth:`metareg.learner.RegistrationLearner` from module nam
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import torch
 from torch import nn
@@ -162,6 +163,24 @@ class SetConv(nn.Module):
         self.npoint, self.radius, self.nsample = npoint, radius, nsample
         self.mlp = SharedMLP(in_channels + 3, widths)
         self.out_channels = self.mlp.out_channels
+        # Clouds already sampled and grouped, while inside reuse_neighbourhoods(); None outside.
+        self._memo: dict[int, tuple] | None = None
+
+    def neighbourhoods(
+        self, xyz: torch.Tensor, chunk_bytes: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """xyz (B, N, 3) -> centres (B, S, 3) by farthest point sampling, ball indices (B, S, K)."""
+        if self._memo is not None:
+            hit = self._memo.get(id(xyz))
+            # The stored reference keeps the id from being reused by another tensor; the version
+            # counter catches a cloud modified in place since.
+            if hit is not None and hit[0] is xyz and hit[1] == xyz._version:
+                return hit[2], hit[3]
+        centres = ops.group(xyz, ops.farthest_point_sample(xyz, self.npoint))  # (B, S, 3)
+        idx = ops.ball_query(centres, xyz, self.radius, self.nsample, chunk_bytes)  # (B, S, K)
+        if self._memo is not None:
+            self._memo[id(xyz)] = (xyz, xyz._version, centres, idx)
+        return centres, idx
 
     def forward(
         self,
@@ -171,9 +190,7 @@ class SetConv(nn.Module):
         chunk_bytes: int | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """xyz (B, N, 3), features (B, N, C) or None -> centres (B, S, 3), features (B, S, C')."""
-        centre_idx = ops.farthest_point_sample(xyz, self.npoint)  # (B, S)
-        centres = ops.group(xyz, centre_idx)  # (B, S, 3)
-        idx = ops.ball_query(centres, xyz, self.radius, self.nsample, chunk_bytes)  # (B, S, K)
+        centres, idx = self.neighbourhoods(xyz, chunk_bytes)  # (B, S, 3), (B, S, K)
         # First layer on [x_j - x_i, f_j] = W [x_j, f_j] - W_x x_i: projected per point and per
         # centre, then gathered (see _project).
         first = self.mlp.layers[0]
@@ -184,6 +201,26 @@ class SetConv(nn.Module):
         if first.bias is not None:
             y = y + first.bias
         return centres, self.mlp.after_first_linear(y, theta_2, pool_dim=2)
+
+
+@contextlib.contextmanager
+def reuse_neighbourhoods(model: nn.Module) -> Iterator[None]:
+    """Inside the block, every set conv of ``model`` samples and groups a given cloud once.
+
+    The training loss's cycle pass runs on (S + v, S): the target S then gets, at set convs 1 and
+    2, the centres and balls it got as the source of the first pass, so they are reused instead
+    of recomputed (a quarter of those convs' sampling and ball queries). A cloud is recognised as
+    the same tensor object, unmodified since: equal values in another tensor are not matched.
+    The outputs are exactly those computed without the block.
+    """
+    convs = [m for m in model.modules() if isinstance(m, SetConv)]
+    for m in convs:
+        m._memo = {}
+    try:
+        yield
+    finally:
+        for m in convs:
+            m._memo = None
 
 
 class FlowEmbedding(nn.Module):

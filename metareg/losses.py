@@ -14,6 +14,7 @@ from torch import nn
 
 from . import ops
 from .config import LossConfig
+from .layers import reuse_neighbourhoods
 
 __all__ = ["chamfer_distance", "flow_loss", "kl_divergence", "registration_loss"]
 
@@ -146,15 +147,18 @@ def registration_loss(
             "flow_gt is required when loss.flow_weight > 0 (set it to 0 for unsupervised training)."
         )
     chunk = model.config.chunk_bytes
-    out = model(source, target, source_features, target_features)
-    flow = out["flow"]
+    # The cycle pass's target is the first pass's source: its neighbourhoods are computed once.
+    with reuse_neighbourhoods(model):
+        out = model(source, target, source_features, target_features)
+        flow = out["flow"]
+        if w.cycle_weight > 0:
+            warped = source + flow.detach()
+            with frozen_batchnorm_statistics(model):
+                cycle = model(warped, source, source_features, source_features)["flow"]
     terms: dict[str, torch.Tensor] = {}
     if w.flow_weight > 0:
         terms["flow"] = w.flow_weight * flow_loss(flow, flow_gt, mask, cycle_weight=0.0).mean()
     if w.cycle_weight > 0:
-        warped = source + flow.detach()
-        with frozen_batchnorm_statistics(model):
-            cycle = model(warped, source, source_features, source_features)["flow"]
         terms["cycle"] = w.cycle_weight * (flow + cycle).norm(dim=-1).mean()
     if w.chamfer_weight > 0:
         terms["chamfer"] = (

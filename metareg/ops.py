@@ -91,15 +91,20 @@ def farthest_point_sample(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
     min_d = torch.full((B, N), float("inf"), dtype=xyz.dtype, device=xyz.device)
     batch = torch.arange(B, device=xyz.device)
     last = torch.zeros(B, dtype=torch.long, device=xyz.device)
-    # Coordinates as (B, 3, N): the sum over x, y, z then adds three contiguous rows instead of
-    # reducing a length-3 innermost axis (3x faster at 2048 points on a CPU, same values).
+    # Coordinates as (B, 3, N): x, y and z are then three contiguous rows, added row by row
+    # ((dx^2 + dy^2) + dz^2, the order of a sum over the last axis, so the same values) instead
+    # of reducing a length-3 innermost axis. Buffers are reused across the npoint steps.
     planar = xyz.transpose(1, 2).contiguous()
+    diff = torch.empty_like(planar)
+    d = torch.empty_like(min_d)
     with _one_cpu_thread(xyz.device):
         for i in range(1, npoint):
             centre = xyz[batch, last].unsqueeze(2)  # (B, 3, 1)
-            d = (planar - centre).square_().sum(1)  # (B, N)
+            torch.sub(planar, centre, out=diff).square_()
+            torch.add(diff[:, 0], diff[:, 1], out=d).add_(diff[:, 2])  # (B, N)
             torch.minimum(min_d, d, out=min_d)
-            last = min_d.argmax(-1)
+            # max(dim) returns the first maximal index like argmax, at a third of its CPU time.
+            last = min_d.max(-1).indices
             idx[:, i] = last
     return idx
 

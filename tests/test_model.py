@@ -6,8 +6,9 @@ import math
 import pytest
 import torch
 
+from metareg import ops
 from metareg.config import LearnerConfig, MetaConfig, preset
-from metareg.layers import MetaLinear, SharedMLP
+from metareg.layers import MetaLinear, SetConv, SharedMLP, reuse_neighbourhoods
 from metareg.learner import RegistrationLearner
 from metareg.meta import HyperNetwork, MetaRegistration, TaskEncoder
 from metareg.metrics import flow_metrics
@@ -68,6 +69,45 @@ def test_forward_shapes_with_unequal_point_counts_and_colour():
 
 
 # ---------------------------------------------------------------- theta_1 + theta_2
+def test_set_conv_reuses_neighbourhoods_only_of_the_same_unmodified_cloud():
+    conv = SetConv(8, 0.8, 4, 0, [8])
+    xyz, _ = _pair(N=40)
+    with reuse_neighbourhoods(conv):
+        centres, idx = conv.neighbourhoods(xyz)
+        assert conv.neighbourhoods(xyz)[0] is centres
+        equal_values = conv.neighbourhoods(xyz.clone())[0]
+        assert equal_values is not centres and torch.equal(equal_values, centres)
+        xyz.mul_(2.0)  # in place: the remembered centres are stale
+        torch.testing.assert_close(conv.neighbourhoods(xyz)[0], 2.0 * centres)
+    assert conv._memo is None and conv.neighbourhoods(xyz)[0] is not centres
+
+
+def test_reused_neighbourhoods_give_the_same_cycle_pass_with_fewer_samplings(monkeypatch):
+    # The training loss's two passes, (S, G) then (S + v, S): inside reuse_neighbourhoods set
+    # convs 1 and 2 sample S once; flows and every parameter gradient stay bit-identical.
+    model = MetaRegistration(_tiny()).train()
+    s, t = _pair()
+    calls = []
+    fps = ops.farthest_point_sample
+    monkeypatch.setattr(ops, "farthest_point_sample", lambda *a: calls.append(a[1]) or fps(*a))
+
+    def two_passes():
+        torch.manual_seed(3)  # the VAE's samples
+        flow = model(s, t)["flow"]
+        back = model(s + flow.detach(), s)["flow"]
+        loss = (flow + back).square().sum()
+        return [flow, back, *torch.autograd.grad(loss, list(model.parameters()), allow_unused=True)]
+
+    plain, plain_calls = two_passes(), list(calls)
+    calls.clear()
+    with reuse_neighbourhoods(model):
+        reused = two_passes()
+    c = model.config.learner
+    assert sorted(plain_calls) == sorted([*calls, c.npoint[0], c.npoint[1]])
+    for a, b in zip(plain, reused):
+        assert (a is None and b is None) or torch.equal(a, b)
+
+
 def test_meta_linear_adds_the_per_pair_delta():
     layer = MetaLinear(4, 3)
     layer.key = "x"

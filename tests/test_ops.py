@@ -75,6 +75,13 @@ def test_fps_matches_reference(B, N, npoint):
     assert torch.equal(ops.farthest_point_sample(xyz, npoint), fps_reference(xyz, npoint))
 
 
+def test_fps_breaks_ties_by_lowest_index():
+    # Integer coordinates make many squared distances exactly equal.
+    g = torch.Generator().manual_seed(5)
+    xyz = torch.randint(0, 4, (2, 50, 3), generator=g).float()
+    assert torch.equal(ops.farthest_point_sample(xyz, 20), fps_reference(xyz, 20))
+
+
 def test_fps_selects_distinct_points_and_spreads():
     xyz = _cloud(2, 200, seed=1)
     idx = ops.farthest_point_sample(xyz, 50)
