@@ -51,6 +51,23 @@ def _query_chunk(batch: int, num_points: int, chunk_bytes: int | None, itemsize:
     return max(1, budget // (3 * itemsize * max(1, batch) * max(1, num_points)))
 
 
+def _expanded_distance(query: torch.Tensor, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two parts of |q - p|^2 = (|p|^2 - 2 q.p) + |q|^2: (B, S, N) and (B, S, 1).
+
+    Searches rank and threshold on the first part against the second instead of finishing the
+    distances: adding a per-query constant and clamping are two more passes over (B, S, N)
+    values, and ranks within a query do not depend on them.
+    """
+    # The matmul expansion is several times faster than materialising (B, S, N, 3) differences.
+    partial = torch.baddbmm(
+        (points * points).sum(-1).unsqueeze(1),  # (B, 1, N)
+        query,
+        points.transpose(1, 2),
+        alpha=-2.0,
+    )
+    return partial, (query * query).sum(-1).unsqueeze(-1)
+
+
 def square_distance(query: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """Squared Euclidean distances between every query and every point.
 
@@ -61,15 +78,8 @@ def square_distance(query: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         (B, S, N) squared distances, clamped at 0 (the expansion |a|^2 - 2ab + |b|^2 can dip
         slightly negative through rounding).
     """
-    # The matmul expansion is several times faster than materialising (B, S, N, 3) differences.
-    d = torch.baddbmm(
-        (points * points).sum(-1).unsqueeze(1),  # (B, 1, N)
-        query,
-        points.transpose(1, 2),
-        alpha=-2.0,
-    )
-    d.add_((query * query).sum(-1).unsqueeze(-1))  # (B, S, N), in place: no second S x N buffer
-    return d.clamp_min_(0.0)
+    partial, qq = _expanded_distance(query, points)
+    return partial.add_(qq).clamp_min_(0.0)  # in place: no second S x N buffer
 
 
 @torch.no_grad()
@@ -162,23 +172,25 @@ def ball_query(
     N = points.shape[1]
     if nsample < 1:
         raise ValueError(f"nsample must be at least 1, got {nsample}.")
-    k = min(nsample, N)
     r2 = radius * radius
-    order = torch.arange(N, device=points.device)
+    # Hit counts fit in int16 for any cloud below 32768 points: half the memory of int32.
+    count_dtype = torch.int16 if N < 2**15 else torch.int32
+    # want[j] = j + 1: the j-th neighbour is the first point where the running hit count reaches j + 1.
+    want = torch.arange(1, nsample + 1, dtype=count_dtype, device=points.device)
     out = []
     step = _query_chunk(B, N, chunk_bytes)
     for s in range(0, S, step):
-        d = square_distance(query[:, s : s + step], points)  # (B, s, N)
-        # Key = the index for points inside the ball, N (past every index) outside: the k
-        # smallest keys are then the first k points in index order.
-        key = torch.where(d < r2, order, N)
-        first, _ = key.topk(k, dim=-1, largest=False, sorted=True)  # (B, s, k)
-        if k < nsample:
-            first = torch.cat([first, first.new_full((*first.shape[:-1], nsample - k), N)], dim=-1)
+        partial, qq = _expanded_distance(query[:, s : s + step], points)  # (B, s, N), (B, s, 1)
+        inside = partial < r2 - qq  # |p - q|^2 < r^2, without finishing the distances
+        count = inside.cumsum(-1, dtype=count_dtype)  # (B, s, N): hits among points 0..n
+        # The first index where the count reaches j + 1 is the (j + 1)-th hit in index order;
+        # N where the ball has fewer hits.
+        first = torch.searchsorted(count, want.expand(*count.shape[:2], nsample).contiguous())
         head = first[..., :1]
         empty = head == N
         if empty.any():
-            head = torch.where(empty, d.argmin(-1, keepdim=True), head)
+            # The nearest point: ranking the partial distances ranks the distances.
+            head = torch.where(empty, partial.argmin(-1, keepdim=True), head)
         out.append(torch.where(first == N, head, first))  # (B, s, K)
     return torch.cat(out, dim=1)
 
@@ -212,13 +224,15 @@ def knn(
     idx_out, d_out = [], []
     step = _query_chunk(B, N, chunk_bytes)
     for s in range(0, S, step):
-        d = square_distance(query[:, s : s + step], points)
+        # Ranked on |p|^2 - 2 q.p; |q|^2 is added to the k chosen only (see _expanded_distance).
+        partial, qq = _expanded_distance(query[:, s : s + step], points)
         if k == 1:  # min is 1.5x faster than topk for the nearest neighbour (Chamfer distances)
-            dk, ik = (t.unsqueeze(-1) for t in d.min(dim=-1))
+            dk, ik = (t.unsqueeze(-1) for t in partial.min(dim=-1))
         else:
-            dk, ik = d.topk(k, dim=-1, largest=False, sorted=True)
+            dk, ik = partial.topk(k, dim=-1, largest=False, sorted=True)
         idx_out.append(ik)
-        d_out.append(dk)
+        if return_distance:
+            d_out.append(dk.add_(qq).clamp_min_(0.0))
     idx = torch.cat(idx_out, dim=1)
     if return_distance:
         return idx, torch.cat(d_out, dim=1)

@@ -107,6 +107,14 @@ def test_ball_query_first_in_index_order_not_nearest():
     assert padded.tolist() == [[[2, 3, 2]]]
 
 
+def test_ball_query_empty_balls_and_more_neighbours_than_points():
+    points = _cloud(2, 6, seed=8)
+    query = torch.cat([points[:, :3], points[:, :2] + 5.0], dim=1)  # the last two balls are empty
+    got = ops.ball_query(query, points, 0.9, 10)  # K = 10 > N = 6
+    assert torch.equal(got, ball_query_reference(query, points, 0.9, 10))
+    assert torch.equal(got[:, 3:, 0], ops.knn(query[:, 3:], points, 1)[..., 0])
+
+
 def test_ball_query_chunking_changes_nothing():
     points = _cloud(2, 300, seed=4)
     query = points[:, :100]
@@ -190,16 +198,16 @@ def test_nearest_neighbor_gradient_matches_brute_force():
 
 def test_large_cloud_search_respects_memory_budget(monkeypatch):
     # 16384 points: a full distance matrix would be 1 GiB per batch element. Every search goes
-    # through square_distance; record the largest block it ever materialises.
+    # through _expanded_distance; record the largest block it ever materialises.
     largest = []
-    original = ops.square_distance
+    original = ops._expanded_distance
 
     def recording(query, points):
-        d = original(query, points)
-        largest.append(d.numel() * d.element_size())
-        return d
+        partial, qq = original(query, points)
+        largest.append(partial.numel() * partial.element_size())
+        return partial, qq
 
-    monkeypatch.setattr(ops, "square_distance", recording)
+    monkeypatch.setattr(ops, "_expanded_distance", recording)
     points = _cloud(2, 16384, seed=13, scale=10)
     budget = 32 * 2**20
     idx = ops.knn(points, points, 4, chunk_bytes=budget)
