@@ -3,6 +3,7 @@
 One run on the machine at hand measures, side by side:
 
 - the machine's floor: float32 matrix-multiply throughput (GFLOP/s) and memory bandwidth (GB/s);
+  with ``--bf16`` also the bfloat16 matmul rate, which is then the floor;
 - the FLOPs of a training step and an inference step, counted with
   :class:`torch.utils.flop_counter.FlopCounterMode` (matrix multiplies; elementwise work is not
   counted), and the FLOP floor = counted FLOPs / measured matmul throughput;
@@ -47,6 +48,7 @@ from .train import make_optimizer
 
 __all__ = [
     "KITTI_LEARNER",
+    "matmul_rate",
     "machine_floor",
     "build_model",
     "synthetic_pair",
@@ -119,24 +121,32 @@ def describe_device(device: torch.device) -> str:
 
 
 # ---------------------------------------------------------------- the machine's floor
-def machine_floor(device: torch.device, reps: int = 10) -> dict:
-    """Measured float32 matmul throughput (GFLOP/s) and memory bandwidth (GB/s, copy: read + write)."""
+def matmul_rate(
+    device: torch.device, dtype: torch.dtype = torch.float32, reps: int = 10
+) -> tuple[float, float]:
+    """Measured square-matmul throughput in GFLOP/s: (median, best) over ``reps``."""
     n = 2048 if device.type == "cpu" else 8192
-    a = torch.randn(n, n, device=device)
-    b = torch.randn(n, n, device=device)
+    a = torch.randn(n, n, device=device, dtype=dtype)
+    b = torch.randn(n, n, device=device, dtype=dtype)
     for _ in range(2):
         a @ b
     mm = [_timed(lambda: a @ b, device) for _ in range(reps)]
+    return 2 * n**3 / statistics.median(mm) / 1e9, 2 * n**3 / min(mm) / 1e9
+
+
+def machine_floor(device: torch.device, reps: int = 10) -> dict:
+    """Measured float32 matmul throughput (GFLOP/s) and memory bandwidth (GB/s, copy: read + write)."""
+    median, best = matmul_rate(device, torch.float32, reps)
     src = torch.randn(32 * 2**20, device=device)  # 128 MiB, far beyond any cache
     dst = torch.empty_like(src)
     dst.copy_(src)
     cp = [_timed(lambda: dst.copy_(src), device) for _ in range(reps)]
     return {
-        "matmul_gflops": 2 * n**3 / statistics.median(mm) / 1e9,
-        "matmul_gflops_best": 2 * n**3 / min(mm) / 1e9,
+        "matmul_gflops": median,
+        "matmul_gflops_best": best,
         "membw_gbs": 2 * src.numel() * 4 / statistics.median(cp) / 1e9,
         "membw_gbs_best": 2 * src.numel() * 4 / min(cp) / 1e9,
-        "matmul_size": n,
+        "matmul_size": 2048 if device.type == "cpu" else 8192,
     }
 
 
@@ -403,10 +413,16 @@ def run_benchmark(
     log(f"[bench] {result['device']}")
     log("[bench] machine floor (matmul, memory bandwidth)")
     result.update(machine_floor(dev, reps=max(3, 3 * reps)))
+    if bf16:
+        # Under bf16 autocast the matmuls run in bfloat16: their floor is the bfloat16 rate
+        # (on a CPU with AMX about 6x the float32 one).
+        median, best = matmul_rate(dev, torch.bfloat16, reps=max(3, 3 * reps))
+        result["matmul_gflops_bf16"], result["matmul_gflops_bf16_best"] = median, best
+    floor_rate = result["matmul_gflops_bf16"] if bf16 else result["matmul_gflops"]
 
     log(f"[bench] training steps at '{preset_name}' ({N} points, batch {B}): {', '.join(variants)}")
     train = time_train_steps(config, variants, dev, reps=reps, bf16=bf16, compile_mlps=compile_mlps)
-    gflops = result["matmul_gflops"] * 1e9
+    gflops = floor_rate * 1e9
     result["train_step_s"] = {v: train[v]["median"] for v in variants}
     result["train_step_min_s"] = {v: train[v]["min"] for v in variants}
     result["train_step_all_s"] = {v: train[v]["all"] for v in variants}
@@ -487,6 +503,13 @@ def format_report(r: dict) -> str:
         f"(median, min); load average at start {r.get('load_average')}",
         f"matmul fp32: {r['matmul_gflops']:.0f} GFLOP/s (best {r['matmul_gflops_best']:.0f}); "
         f"memory copy: {r['membw_gbs']:.1f} GB/s (best {r['membw_gbs_best']:.1f})",
+    ]
+    if r.get("bf16"):
+        lines.append(
+            f"matmul bf16: {r['matmul_gflops_bf16']:.0f} GFLOP/s (best {r['matmul_gflops_bf16_best']:.0f}), "
+            "the floor of this bf16-autocast run"
+        )
+    lines += [
         "",
         f"{'training step':<14}{'median s':>10}{'min s':>9}{'GFLOP':>9}{'floor s':>9}{'x floor':>9}",
     ]

@@ -59,12 +59,18 @@ def _expanded_distance(query: torch.Tensor, points: torch.Tensor) -> tuple[torch
     values, and ranks within a query do not depend on them.
     """
     # The matmul expansion is several times faster than materialising (B, S, N, 3) differences.
-    partial = torch.baddbmm(
-        (points * points).sum(-1).unsqueeze(1),  # (B, 1, N)
-        query,
-        points.transpose(1, 2),
-        alpha=-2.0,
-    )
+    # At least float32 and never under autocast: in bfloat16 (8 significant bits) |p|^2 - 2 q.p
+    # of metre-scale coordinates loses the centimetres that decide which points are neighbours.
+    # (Clouds can arrive in bfloat16 under autocast, e.g. the VAE's reconstruction.)
+    dtype = torch.promote_types(torch.promote_types(query.dtype, points.dtype), torch.float32)
+    query, points = query.to(dtype), points.to(dtype)
+    with torch.autocast(query.device.type, enabled=False):
+        partial = torch.baddbmm(
+            (points * points).sum(-1).unsqueeze(1),  # (B, 1, N)
+            query,
+            points.transpose(1, 2),
+            alpha=-2.0,
+        )
     return partial, (query * query).sum(-1).unsqueeze(-1)
 
 

@@ -70,6 +70,16 @@ def test_bench_runs_at_tiny_and_writes_the_documented_json(tmp_path, capsys):
     assert "training step" in capsys.readouterr().out
 
 
+def test_bf16_run_takes_the_bfloat16_matmul_rate_as_its_floor(tmp_path):
+    path = tmp_path / "bench.json"
+    args = _parse(["bench", "--preset", "tiny", "--quick", "--bf16", "--no-kitti", "--json", str(path)])
+    assert args.func(args) == 0
+    r = json.loads(path.read_text())
+    assert r["bf16"] and r["matmul_gflops_bf16"] > 0
+    floor = r["train_flops"]["f3d"] / (r["matmul_gflops_bf16"] * 1e9)
+    assert r["train_floor_s"]["f3d"] == pytest.approx(floor)
+
+
 def test_kitti_config_is_valid_at_16384_points():
     config = bench.kitti_config(preset("paper"))
     assert config.train.num_points == 16384 and config.learner.npoint == (8192, 2048, 512, 256)
