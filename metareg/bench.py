@@ -6,7 +6,8 @@ One run on the machine at hand measures, side by side:
   with ``--bf16`` also the bfloat16 matmul rate, which is then the floor;
 - the FLOPs of a training step and an inference step, counted with
   :class:`torch.utils.flop_counter.FlopCounterMode` (matrix multiplies; elementwise work is not
-  counted), and the FLOP floor = counted FLOPs / measured matmul throughput;
+  counted), and the FLOP floor = counted FLOPs / the best measured matmul throughput (sampled
+  before and after the training steps; the ratio at the median rate is reported too);
 - training step time (forward, cycle-consistency pass, VAE terms, backward, Adam step) of the
   F3D baseline, the meta model and the naive implementation of ``benchmarks/naive.py`` (the
   same network and weights, with the ops a straightforward port would write);
@@ -121,33 +122,33 @@ def describe_device(device: torch.device) -> str:
 
 
 # ---------------------------------------------------------------- the machine's floor
-def matmul_rate(
-    device: torch.device, dtype: torch.dtype = torch.float32, reps: int = 10
-) -> tuple[float, float]:
-    """Measured square-matmul throughput in GFLOP/s: (median, best) over ``reps``."""
+def matmul_rate(device: torch.device, dtype: torch.dtype = torch.float32, reps: int = 10) -> list[float]:
+    """Square-matmul throughput in GFLOP/s, one sample per repetition."""
     n = 2048 if device.type == "cpu" else 8192
     a = torch.randn(n, n, device=device, dtype=dtype)
     b = torch.randn(n, n, device=device, dtype=dtype)
     for _ in range(2):
         a @ b
-    mm = [_timed(lambda: a @ b, device) for _ in range(reps)]
-    return 2 * n**3 / statistics.median(mm) / 1e9, 2 * n**3 / min(mm) / 1e9
+    return [2 * n**3 / _timed(lambda: a @ b, device) / 1e9 for _ in range(reps)]
 
 
 def machine_floor(device: torch.device, reps: int = 10) -> dict:
-    """Measured float32 matmul throughput (GFLOP/s) and memory bandwidth (GB/s, copy: read + write)."""
-    median, best = matmul_rate(device, torch.float32, reps)
+    """Measured float32 matmul throughput samples (GFLOP/s) and memory bandwidth (GB/s, copy:
+    read + write)."""
     src = torch.randn(32 * 2**20, device=device)  # 128 MiB, far beyond any cache
     dst = torch.empty_like(src)
     dst.copy_(src)
     cp = [_timed(lambda: dst.copy_(src), device) for _ in range(reps)]
     return {
-        "matmul_gflops": median,
-        "matmul_gflops_best": best,
+        "matmul_samples": matmul_rate(device, torch.float32, reps),
         "membw_gbs": 2 * src.numel() * 4 / statistics.median(cp) / 1e9,
         "membw_gbs_best": 2 * src.numel() * 4 / min(cp) / 1e9,
         "matmul_size": 2048 if device.type == "cpu" else 8192,
     }
+
+
+def _rates(samples: list[float]) -> tuple[float, float]:
+    return statistics.median(samples), max(samples)
 
 
 # ---------------------------------------------------------------- models and data
@@ -412,23 +413,39 @@ def run_benchmark(
     }
     log(f"[bench] {result['device']}")
     log("[bench] machine floor (matmul, memory bandwidth)")
-    result.update(machine_floor(dev, reps=max(3, 3 * reps)))
+    floor_reps = max(3, 3 * reps)
+    result.update(machine_floor(dev, reps=floor_reps))
     if bf16:
         # Under bf16 autocast the matmuls run in bfloat16: their floor is the bfloat16 rate
         # (on a CPU with AMX about 6x the float32 one).
-        median, best = matmul_rate(dev, torch.bfloat16, reps=max(3, 3 * reps))
-        result["matmul_gflops_bf16"], result["matmul_gflops_bf16_best"] = median, best
-    floor_rate = result["matmul_gflops_bf16"] if bf16 else result["matmul_gflops"]
+        result["matmul_samples_bf16"] = matmul_rate(dev, torch.bfloat16, floor_reps)
 
     log(f"[bench] training steps at '{preset_name}' ({N} points, batch {B}): {', '.join(variants)}")
     train = time_train_steps(config, variants, dev, reps=reps, bf16=bf16, compile_mlps=compile_mlps)
-    gflops = floor_rate * 1e9
+    # Matmul samples before and after the training steps. On a shared machine single samples
+    # vary 4x (68-313 GFLOP/s seen within a minute on 2 vCPUs), so the floor is the best rate
+    # seen, what the hardware does when nothing interferes; the median is reported next to it.
+    log("[bench] machine floor again (matmul)")
+    result["matmul_samples"] += matmul_rate(dev, torch.float32, floor_reps)
+    result["matmul_gflops"], result["matmul_gflops_best"] = _rates(result["matmul_samples"])
+    if bf16:
+        result["matmul_samples_bf16"] += matmul_rate(dev, torch.bfloat16, floor_reps)
+        bf16_rates = _rates(result["matmul_samples_bf16"])
+        result["matmul_gflops_bf16"], result["matmul_gflops_bf16_best"] = bf16_rates
+    best, median = (
+        (result["matmul_gflops_bf16_best"], result["matmul_gflops_bf16"])
+        if bf16
+        else (result["matmul_gflops_best"], result["matmul_gflops"])
+    )
     result["train_step_s"] = {v: train[v]["median"] for v in variants}
     result["train_step_min_s"] = {v: train[v]["min"] for v in variants}
     result["train_step_all_s"] = {v: train[v]["all"] for v in variants}
     result["train_flops"] = {v: train[v]["flops"] for v in variants}
-    result["train_floor_s"] = {v: train[v]["flops"] / gflops for v in variants}
-    result["train_floor_ratio"] = {v: train[v]["median"] / (train[v]["flops"] / gflops) for v in variants}
+    result["train_floor_s"] = {v: train[v]["flops"] / (best * 1e9) for v in variants}
+    result["train_floor_ratio"] = {v: train[v]["median"] / result["train_floor_s"][v] for v in variants}
+    result["train_floor_ratio_at_median_rate"] = {
+        v: train[v]["median"] / (train[v]["flops"] / (median * 1e9)) for v in variants
+    }
     result["meta_over_f3d"] = train["meta"]["median"] / train["f3d"]["median"]
     if naive:
         result["naive_over_f3d"] = train["naive"]["median"] / train["f3d"]["median"]
@@ -501,22 +518,25 @@ def format_report(r: dict) -> str:
         f"device: {r['device']}",
         f"preset {r['preset']}: {r['points']} points, batch {r['batch']}, {r['reps']} reps "
         f"(median, min); load average at start {r.get('load_average')}",
-        f"matmul fp32: {r['matmul_gflops']:.0f} GFLOP/s (best {r['matmul_gflops_best']:.0f}); "
+        f"matmul fp32: best {r['matmul_gflops_best']:.0f} GFLOP/s (median {r['matmul_gflops']:.0f} "
+        f"of {len(r['matmul_samples'])} samples); "
         f"memory copy: {r['membw_gbs']:.1f} GB/s (best {r['membw_gbs_best']:.1f})",
     ]
     if r.get("bf16"):
         lines.append(
-            f"matmul bf16: {r['matmul_gflops_bf16']:.0f} GFLOP/s (best {r['matmul_gflops_bf16_best']:.0f}), "
-            "the floor of this bf16-autocast run"
+            f"matmul bf16: best {r['matmul_gflops_bf16_best']:.0f} GFLOP/s (median "
+            f"{r['matmul_gflops_bf16']:.0f}), the floor of this bf16-autocast run"
         )
     lines += [
         "",
-        f"{'training step':<14}{'median s':>10}{'min s':>9}{'GFLOP':>9}{'floor s':>9}{'x floor':>9}",
+        f"{'training step':<14}{'median s':>10}{'min s':>9}{'GFLOP':>9}{'floor s':>9}{'x floor':>9}"
+        f"{'x at median':>13}",
     ]
     for v, t in r["train_step_s"].items():
         lines.append(
             f"{v:<14}{t:>10.2f}{r['train_step_min_s'][v]:>9.2f}{r['train_flops'][v] / 1e9:>9.1f}"
             f"{r['train_floor_s'][v]:>9.2f}{r['train_floor_ratio'][v]:>9.2f}"
+            f"{r['train_floor_ratio_at_median_rate'][v]:>13.2f}"
         )
     lines.append(f"meta / f3d: {r['meta_over_f3d']:.2f}")
     if "naive_over_f3d" in r:

@@ -76,7 +76,8 @@ def test_bf16_run_takes_the_bfloat16_matmul_rate_as_its_floor(tmp_path):
     assert args.func(args) == 0
     r = json.loads(path.read_text())
     assert r["bf16"] and r["matmul_gflops_bf16"] > 0
-    floor = r["train_flops"]["f3d"] / (r["matmul_gflops_bf16"] * 1e9)
+    assert r["matmul_gflops_bf16_best"] == max(r["matmul_samples_bf16"])
+    floor = r["train_flops"]["f3d"] / (r["matmul_gflops_bf16_best"] * 1e9)
     assert r["train_floor_s"]["f3d"] == pytest.approx(floor)
 
 
