@@ -181,7 +181,7 @@ def ball_query(
     r2 = radius * radius
     # Hit counts fit in int16 for any cloud below 32768 points: half the memory of int32.
     count_dtype = torch.int16 if N < 2**15 else torch.int32
-    # want[j] = j + 1: the j-th neighbour is the first point where the running hit count reaches j + 1.
+    # Neighbour j (from 0) is the first point at which the running hit count reaches want[j] = j + 1.
     want = torch.arange(1, nsample + 1, dtype=count_dtype, device=points.device)
     out = []
     step = _query_chunk(B, N, chunk_bytes)
@@ -189,8 +189,8 @@ def ball_query(
         partial, qq = _expanded_distance(query[:, s : s + step], points)  # (B, s, N), (B, s, 1)
         inside = partial < r2 - qq  # |p - q|^2 < r^2, without finishing the distances
         count = inside.cumsum(-1, dtype=count_dtype)  # (B, s, N): hits among points 0..n
-        # The first index where the count reaches j + 1 is the (j + 1)-th hit in index order;
-        # N where the ball has fewer hits.
+        # searchsorted finds, per ball, the first index with count >= want[j]: hit j in index
+        # order, or N where the ball has fewer hits (CPU and CUDA take int16 sequences).
         first = torch.searchsorted(count, want.expand(*count.shape[:2], nsample).contiguous())
         head = first[..., :1]
         empty = head == N
