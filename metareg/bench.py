@@ -122,9 +122,14 @@ def describe_device(device: torch.device) -> str:
 
 
 # ---------------------------------------------------------------- the machine's floor
+def _matmul_size(device: torch.device) -> int:
+    """Side of the square matmuls that measure the rate: large enough to reach the peak."""
+    return 2048 if device.type == "cpu" else 8192
+
+
 def matmul_rate(device: torch.device, dtype: torch.dtype = torch.float32, reps: int = 10) -> list[float]:
     """Square-matmul throughput in GFLOP/s, one sample per repetition."""
-    n = 2048 if device.type == "cpu" else 8192
+    n = _matmul_size(device)
     a = torch.randn(n, n, device=device, dtype=dtype)
     b = torch.randn(n, n, device=device, dtype=dtype)
     for _ in range(2):
@@ -143,7 +148,7 @@ def machine_floor(device: torch.device, reps: int = 10) -> dict:
         "matmul_samples": matmul_rate(device, torch.float32, reps),
         "membw_gbs": 2 * src.numel() * 4 / statistics.median(cp) / 1e9,
         "membw_gbs_best": 2 * src.numel() * 4 / min(cp) / 1e9,
-        "matmul_size": 2048 if device.type == "cpu" else 8192,
+        "matmul_size": _matmul_size(device),
     }
 
 

@@ -1,7 +1,7 @@
 """The same code on CUDA: point ops, the model and a mixed-precision training step against the CPU.
 
 Skipped where no GPU is visible (CI has none); ``benchmarks/gpu_check.sh`` runs them on a GPU
-machine before the GPU benchmark.
+machine before the GPU benchmark, with tests/test_ops.py (whose autocast test also runs on CUDA).
 """
 
 import dataclasses
@@ -56,15 +56,6 @@ def test_point_ops_match_the_cpu():
         atol=1e-4,
         rtol=1e-4,
     )
-
-
-def test_searches_ignore_bfloat16_autocast_on_cuda():
-    points = _cloud(2, 2048, seed=1).to(CUDA)
-    query = points[:, :256]
-    exact = ops.ball_query(query, points, 0.5, 16), ops.knn(query, points, 8)
-    with torch.autocast("cuda", dtype=torch.bfloat16):
-        mixed = ops.ball_query(query, points, 0.5, 16), ops.knn(query, points, 8)
-    assert all(torch.equal(a, b) for a, b in zip(exact, mixed))
 
 
 def test_model_gives_the_cpu_flow_on_cuda():

@@ -115,13 +115,17 @@ def test_ball_query_empty_balls_and_more_neighbours_than_points():
     assert torch.equal(got[:, 3:, 0], ops.knn(query[:, 3:], points, 1)[..., 0])
 
 
-def test_searches_ignore_bfloat16_autocast():
+@pytest.mark.parametrize(
+    "device",
+    ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA"))],
+)
+def test_searches_ignore_bfloat16_autocast(device):
     # Mixed precision must not reach the distances: in bfloat16 a quarter of these balls and
-    # 40 % of these kNN entries changed.
-    points = _cloud(2, 2048, seed=9, scale=2.0)
+    # 40 % of these kNN entries changed (on the CPU).
+    points = _cloud(2, 2048, seed=9, scale=2.0).to(device)
     query = points[:, :256]
     exact = ops.ball_query(query, points, 0.5, 16), ops.knn(query, points, 8)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
+    with torch.autocast(device, dtype=torch.bfloat16):
         mixed = ops.ball_query(query, points, 0.5, 16), ops.knn(query, points, 8)
     assert all(torch.equal(a, b) for a, b in zip(exact, mixed))
 
