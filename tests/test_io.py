@@ -1,12 +1,18 @@
-"""metareg.io: every format round-trips, hand-written files in the real formats parse, meshes are
-sampled by area, and every bad input fails with one sentence that names the file."""
+"""metareg.io: every format round-trips, files written by hand and by the format's own library (trimesh,
+pypcd4, laspy) parse, meshes are sampled by area, and every bad input fails with one sentence that names
+the file."""
 
 import struct
+import subprocess
+import sys
 
+import laspy
 import numpy as np
 import pytest
+import trimesh
+from pypcd4 import Encoding, PointCloud
 
-from metareg.io import read_points, write_points
+from metareg.io import read_mesh, read_points, write_points
 
 
 def _cloud(n=50, seed=0, dtype=np.float64):
@@ -210,6 +216,7 @@ def _bad_files(tmp):
         "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nPOINTS 1\nDATA binary_compressed\n"
     )
     (tmp / "cloud.las").write_bytes(b"LASF")
+    (tmp / "scan.e57").write_bytes(b"ASTM-E57")
     (tmp / "flat.off").write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n2 0 0\n3 0 1 2\n")
     (tmp / "garbage.stl").write_bytes(b"\x01\x02\x03")
     np.savez(tmp / "labels.npz", label=np.arange(3))
@@ -222,12 +229,13 @@ def _bad_files(tmp):
         "inf.npy": "NaN or infinite",
         "empty.npy": "no points",
         "empty.xyz": "no points",
-        "notply.ply": "not a PLY file",
-        "short.ply": "shorter than the header",
-        "lzf.pcd": "not supported",
-        "cloud.las": "unknown extension",
+        "notply.ply": "trimesh cannot parse it as PLY (ValueError: Not a ply file)",
+        "short.ply": "PLY is unexpected length",
+        "lzf.pcd": "pypcd4 cannot parse it as PCD",
+        "cloud.las": "laspy cannot parse it as LAS",
+        "scan.e57": "unknown extension",
         "flat.off": "zero surface area",
-        "garbage.stl": "neither a binary STL",
+        "garbage.stl": "trimesh found no vertices in it",
         "labels.npz": "none of its arrays",
     }
 
@@ -253,3 +261,309 @@ def test_write_errors_name_the_file(tmp_path):
         write_points(tmp_path / "out.obj", np.zeros((2, 3)))
     with pytest.raises(ValueError, match=r"out\.ply.*\(N, 3\)"):
         write_points(tmp_path / "out.ply", np.zeros((2, 2)))
+
+
+# --------------------------------------------------------------------------------------------------
+# Formats added with the libraries: PCD encodings, LAS / LAZ, GLB / glTF, read_mesh
+# --------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("encoding", ["ascii", "binary", "binary_compressed"])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_pcd_round_trip_in_every_encoding(tmp_path, encoding, dtype):
+    points, colors = (np.tile(a, (20, 1)) for a in _cloud(10, dtype=dtype))  # LZF needs repeats to shrink
+    path = write_points(tmp_path / "c.pcd", points, colors, pcd_encoding=encoding)
+    assert f"DATA {encoding}\n".encode() in path.read_bytes()[:400]
+    d = read_points(path)
+    assert d["points"].dtype == dtype
+    np.testing.assert_array_equal(d["points"], points)
+    np.testing.assert_allclose(d["colors"], colors, atol=0.5 / 255 + 1e-6)
+
+
+def test_binary_compressed_pcd_written_by_pypcd4(tmp_path):
+    points, colors = _cloud(40, dtype=np.float32)
+    rgb = (colors * 255).astype(np.uint8)
+    normals = np.tile(np.float32([0, 0, 1]), (40, 1))
+    columns = [*points.T, *normals.T, PointCloud.encode_rgb(rgb), np.arange(40, dtype=np.float32)]
+    fields = ("x", "y", "z", "normal_x", "normal_y", "normal_z", "rgb", "intensity")
+    PointCloud.from_points(columns, fields, (np.float32,) * 8).save(
+        tmp_path / "lidar.pcd", encoding=Encoding.BINARY_COMPRESSED
+    )
+    assert b"DATA binary_compressed" in (tmp_path / "lidar.pcd").read_bytes()[:300]
+    d = read_points(tmp_path / "lidar.pcd")
+    np.testing.assert_array_equal(d["points"], points)
+    np.testing.assert_allclose(d["colors"], rgb / 255.0, atol=1e-6)
+    np.testing.assert_array_equal(d["normals"], normals)
+
+
+def test_ascii_pcd_with_pcl_integer_rgb(tmp_path):
+    # PCL writes a float rgb field in ASCII as the integer 0x00RRGGBB.
+    header = "VERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+    header += "WIDTH 2\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA ascii\n"
+    (tmp_path / "pcl.pcd").write_text(header + f"1 2 3 {0xFF0000}\n4 5 6 {0x0080FF}\n")
+    d = read_points(tmp_path / "pcl.pcd")
+    np.testing.assert_allclose(d["colors"], [[1, 0, 0], [0, 128 / 255, 1]], atol=1e-6)
+
+
+@pytest.mark.parametrize("ext", ["las", "laz"])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_las_round_trip(tmp_path, ext, dtype):
+    points, colors = _cloud(dtype=dtype)
+    path = write_points(tmp_path / f"scan.{ext}", points, colors)
+    d = read_points(path)
+    assert d["format"] == ext and d["points"].dtype == np.float64
+    # LAS stores int32 multiples of a power-of-ten scale: ~1e-9 of the cloud's extent.
+    np.testing.assert_allclose(d["points"], points, rtol=0, atol=1e-8 * np.ptp(points))
+    np.testing.assert_allclose(d["colors"], colors, atol=0.5 / 255 + 1e-6)
+    assert "colors" not in read_points(write_points(tmp_path / f"plain.{ext}", points))
+
+
+@pytest.mark.parametrize("ext, version, point_format", [("las", "1.2", 3), ("laz", "1.4", 7)])
+def test_las_and_laz_written_by_laspy(tmp_path, ext, version, point_format):
+    g = np.random.default_rng(1)
+    xyz = g.uniform([500000, 4000000, 100], [500100, 4000100, 130], (300, 3))  # UTM metres
+    header = laspy.LasHeader(point_format=point_format, version=version)
+    header.offsets, header.scales = [500000, 4000000, 0], [0.001, 0.001, 0.001]
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = xyz.T
+    rgb16 = g.integers(0, 65536, (300, 3)).astype(np.uint16)
+    las.red, las.green, las.blue = rgb16.T
+    las.intensity = g.integers(0, 1000, 300)
+    las.write(tmp_path / f"tile.{ext}")
+    if ext == "laz":
+        assert laspy.open(tmp_path / "tile.laz").header.are_points_compressed
+    d = read_points(tmp_path / f"tile.{ext}")
+    assert d["kind"] == "points" and d["points"].shape == (300, 3)
+    np.testing.assert_allclose(d["points"], xyz, atol=0.0005 + 1e-9)
+    np.testing.assert_allclose(d["colors"], rgb16 / 65535.0, atol=1e-6)
+
+
+def _two_boxes_scene():
+    scene = trimesh.Scene()
+    scene.add_geometry(trimesh.creation.box(extents=(1, 1, 1)), node_name="a")
+    moved = trimesh.transformations.translation_matrix([5, 0, 0])
+    scene.add_geometry(trimesh.creation.box(extents=(1, 1, 1)), node_name="b", transform=moved)
+    return scene
+
+
+def _on_two_boxes(p):
+    centred = p - np.where(p[:, :1] > 2.5, [5, 0, 0], [0, 0, 0])
+    return _on_cube_surface(centred)
+
+
+def test_glb_and_gltf_scenes_are_one_mesh_with_transforms_applied(tmp_path):
+    scene = _two_boxes_scene()
+    scene.export(tmp_path / "boxes.glb")
+    for name, blob in scene.export(file_type="gltf").items():
+        (tmp_path / name).write_bytes(blob)
+    for name in ("boxes.glb", "model.gltf"):
+        d = read_points(tmp_path / name, num_mesh_points=400)
+        assert d["kind"] == "mesh" and d["points"].shape == (400, 3), name
+        assert _on_two_boxes(d["points"]), name
+        assert (d["points"][:, 0] > 2.5).sum() > 100, name  # both boxes are sampled
+
+
+def test_glb_point_cloud_keeps_colors(tmp_path):
+    points, colors = _cloud(20)
+    rgba = np.hstack([(colors * 255).astype(np.uint8), np.full((20, 1), 255, np.uint8)])
+    trimesh.Scene([trimesh.PointCloud(points, colors=rgba)]).export(tmp_path / "pc.glb")
+    d = read_points(tmp_path / "pc.glb")
+    assert d["kind"] == "points"
+    np.testing.assert_allclose(d["points"], points, atol=1e-4)  # glTF stores float32
+    np.testing.assert_allclose(d["colors"], rgba[:, :3] / 255.0, atol=1e-6)
+
+
+def test_ply_written_by_trimesh_and_other_ply_variants(tmp_path):
+    v, quads = _cube()
+    tris = np.array([[q[0], q[j], q[j + 1]] for q in quads for j in (1, 2)])
+    trimesh.Trimesh(v, tris, process=False).export(tmp_path / "t.ply")
+    d = read_points(tmp_path / "t.ply", num_mesh_points=200)
+    assert d["kind"] == "mesh" and _on_cube_surface(d["points"])
+    # big-endian, 16-bit colours and normals on a point cloud
+    points = _cloud(5, dtype=np.float32)[0]
+    header = (
+        b"ply\nformat binary_big_endian 1.0\nelement vertex 5\nproperty float x\nproperty float y\n"
+        b"property float z\nproperty float nx\nproperty float ny\nproperty float nz\n"
+        b"property ushort red\nproperty ushort green\nproperty ushort blue\nend_header\n"
+    )
+    body = b"".join(struct.pack(">6f3H", *p, 0, 1, 0, 65535, 0, 32768) for p in points.tolist())
+    (tmp_path / "be.ply").write_bytes(header + body)
+    d = read_points(tmp_path / "be.ply")
+    assert d["points"].dtype == np.float32 and d["points"].dtype.isnative
+    np.testing.assert_array_equal(d["points"], points)
+    np.testing.assert_allclose(d["colors"], np.tile([1, 0, 32768 / 65535], (5, 1)), atol=1e-6)
+    np.testing.assert_array_equal(d["normals"], np.tile([0, 1, 0], (5, 1)))
+    # ASCII with a pentagon, a triangle and MeshLab's diffuse_* colour names
+    text = "ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\n"
+    text += "element face 2\nproperty list uchar int vertex_indices\nend_header\n"
+    text += "0 0 0\n1 0 0\n1 1 0\n0.5 1.5 0\n0 1 0\n5 0 1 2 3 4\n3 0 1 2\n"
+    (tmp_path / "poly.ply").write_text(text)
+    verts, faces = read_mesh(tmp_path / "poly.ply")
+    assert verts.shape == (5, 3) and faces.shape == (4, 3) and faces.dtype == np.int64
+    text = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+    text += "property uchar diffuse_red\nproperty uchar diffuse_green\nproperty uchar diffuse_blue\n"
+    (tmp_path / "diffuse.ply").write_text(text + "end_header\n1 2 3 255 0 51\n")
+    np.testing.assert_allclose(read_points(tmp_path / "diffuse.ply")["colors"], [[1, 0, 0.2]], atol=1e-6)
+
+
+def test_obj_of_vertices_is_a_point_cloud_with_its_colors(tmp_path):
+    (tmp_path / "v.obj").write_text("v 0 0 0 1 0 0\nv 1 2 3 0 1 0\nv 4 5 6 0 0 1\n")
+    d = read_points(tmp_path / "v.obj")
+    assert d["kind"] == "points"
+    np.testing.assert_array_equal(d["points"], [[0, 0, 0], [1, 2, 3], [4, 5, 6]])
+    np.testing.assert_allclose(d["colors"], np.eye(3), atol=1e-6)
+    with pytest.raises(ValueError, match=r"v\.obj has no faces, so it is a point cloud"):
+        read_mesh(tmp_path / "v.obj")
+
+
+def test_read_mesh_keeps_the_file_vertices(tmp_path):
+    v, quads = _cube()
+    off = "OFF8 6 0\n" + "".join(" ".join(map(str, p)) + "\n" for p in v)  # ModelNet's first line
+    off += "".join("4 " + " ".join(map(str, q)) + "\n" for q in quads)
+    (tmp_path / "c.off").write_text(off)
+    verts, faces = read_mesh(tmp_path / "c.off")
+    np.testing.assert_array_equal(verts, v)
+    assert verts.dtype == np.float64 and faces.shape == (12, 3) and faces.dtype == np.int64
+    assert sorted(map(sorted, faces.tolist())) == sorted(
+        sorted(t) for q in quads for t in ([q[0], q[1], q[2]], [q[2], q[3], q[0]])
+    )
+    (tmp_path / "c.xyz").write_text("1 2 3\n")
+    with pytest.raises(ValueError, match=r"c\.xyz has an unknown extension"):
+        read_mesh(tmp_path / "c.xyz")
+
+
+# --------------------------------------------------------------------------------------------------
+# Garbage in each library's format: one sentence naming the file
+# --------------------------------------------------------------------------------------------------
+def _library_bad_files(tmp):
+    points, colors = _cloud(30)
+    write_points(tmp / "good.pcd", points, colors, pcd_encoding="binary")
+    lzf = [np.tile(a, (10, 1)) for a in _cloud(30)]  # repeats, so that LZF can compress it
+    write_points(tmp / "good_c.pcd", *lzf, pcd_encoding="binary_compressed")
+    assert b"DATA binary_compressed" in (tmp / "good_c.pcd").read_bytes()[:300]
+    write_points(tmp / "good.ply", points, colors)
+    write_points(tmp / "good.las", points, colors)
+    write_points(tmp / "good.laz", points, colors)
+    bad = {
+        "cut.pcd": (tmp / "good.pcd").read_bytes()[:-7],
+        "cut_c.pcd": (tmp / "good_c.pcd").read_bytes()[:-7],
+        "zeroed_c.pcd": (tmp / "good_c.pcd").read_bytes()[:-40] + b"\0" * 40,
+        "ply_inside.pcd": (tmp / "good.ply").read_bytes(),
+        "bytes.pcd": bytes(range(256)) * 4,
+        "no_xyz.pcd": b"VERSION 0.7\nFIELDS a b c\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\n"
+        b"POINTS 1\nDATA binary\n" + b"\0" * 12,
+        "rows.pcd": b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 3\nHEIGHT 1\n"
+        b"POINTS 3\nDATA ascii\n1 2 3\n4 5 6\n",
+        "empty.pcd": b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 0\nHEIGHT 1\n"
+        b"POINTS 0\nDATA binary\n",
+        "cut.las": (tmp / "good.las").read_bytes()[:-100],
+        "cut.laz": (tmp / "good.laz").read_bytes()[:-100],
+        "pcd_inside.las": (tmp / "good.pcd").read_bytes(),
+        "cut.ply": (tmp / "good.ply").read_bytes()[:-5],
+        "pcd_inside.ply": (tmp / "good.pcd").read_bytes(),
+        # trimesh reads binary PLY face lists of one length only: a triangle and a quad are refused.
+        "mixed.ply": b"ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty float x\n"
+        b"property float y\nproperty float z\nelement face 2\nproperty list uchar int vertex_indices\n"
+        b"end_header\n"
+        + np.eye(4, 3, dtype="<f4").tobytes()
+        + struct.pack("<B3iB4i", 3, 0, 1, 2, 4, 0, 1, 2, 3),
+        "rows.ply": b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        b"property float z\nend_header\n1 2 3\n4 5 6\n",
+        "nan.ply": b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+        b"property float z\nend_header\n1 2 3\nnan 5 6\n",
+        "empty.ply": b"ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+        b"property float z\nend_header\n",
+        "index.ply": b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        b"property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+        b"0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n",
+        "cut.off": b"OFF\n4 1 0\n0 0 0\n1 0 0\n3 0 1 2\n",
+        "index.off": b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 5\n",
+        "word.obj": b"v 0 0 zero\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+        "nan.obj": b"v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n",
+        "empty.obj": b"# nothing here\n",
+        "cut.stl": (b"\0" * 80 + struct.pack("<I", 2) + b"\0" * 50 * 2)[:-10],
+        "bytes.glb": b"glTF\x02\0\0\0" + b"\xff" * 20,
+        "text.glb": b"solid cube\n",
+        "nan.xyz": b"1 2 3\nnan 5 6\n",
+        "ragged.csv": b"x,y,z\n1,2,3\n4,5\n",
+    }
+    for name, blob in bad.items():
+        (tmp / name).write_bytes(blob)
+    return {
+        "cut.pcd": "pypcd4 cannot parse it as PCD (ValueError: buffer size must be a multiple",
+        "cut_c.pcd": "pypcd4 cannot parse it as PCD (ValueError: error in compressed data)",
+        "zeroed_c.pcd": "pypcd4 cannot parse it as PCD (RuntimeError: Failed to decompress data",
+        "ply_inside.pcd": "pypcd4 cannot parse it as PCD (PCD header",
+        "bytes.pcd": "pypcd4 cannot parse it as PCD (UnicodeDecodeError",
+        "no_xyz.pcd": "its fields (a b c) do not include x, y and z",
+        "rows.pcd": "holds 2 of the 3 points its header declares",
+        "empty.pcd": "holds no points",
+        "cut.las": "laspy cannot parse it as LAS",
+        "cut.laz": "laspy cannot parse it as LAZ",
+        "pcd_inside.las": "laspy cannot parse it as LAS (LaspyException: Invalid file signature",
+        "cut.ply": "PLY is unexpected length",
+        "pcd_inside.ply": "Not a ply file",
+        "mixed.ply": "PLY is unexpected length",
+        "rows.ply": "holds 2 of the 3 'vertex' elements its header declares",
+        "nan.ply": "1 points with NaN",
+        "empty.ply": "holds no points",
+        "index.ply": "face indices outside its 3 vertices",
+        "cut.off": "trimesh cannot parse it as OFF",
+        "index.off": "trimesh cannot parse it as OFF",
+        "word.obj": "trimesh cannot parse it as OBJ",
+        "nan.obj": "1 vertices with NaN",
+        "empty.obj": "trimesh found no vertices in it",
+        "cut.stl": "trimesh found no vertices in it",
+        "bytes.glb": "trimesh cannot parse it as GLB",
+        "text.glb": "trimesh cannot parse it as GLB",
+        "nan.xyz": "1 points with NaN",
+        "ragged.csv": "its rows do not all have the same number of columns",
+    }
+
+
+def test_garbage_in_each_library_format_names_the_file(tmp_path):
+    for name, reason in _library_bad_files(tmp_path).items():
+        with pytest.raises(ValueError) as err:
+            read_points(tmp_path / name)
+        message = str(err.value)
+        assert str(tmp_path / name) in message and reason in message, (name, message)
+        assert message.count("\n") == 0 and message.endswith("."), (name, message)
+
+
+def test_corrupt_laz_chunk_table_is_refused_not_a_crash(tmp_path):
+    # lazrs allocates the chunk count it reads (here 0xffffffff chunks, 64 GiB) and aborts the process;
+    # read_points must refuse the file first. Run in a child so a regression cannot kill the test run.
+    points = _cloud(30)[0]
+    write_points(tmp_path / "good.laz", points)
+    blob = bytearray((tmp_path / "good.laz").read_bytes())
+    start = laspy.open(tmp_path / "good.laz").header.offset_to_point_data
+    (table,) = struct.unpack_from("<q", blob, start)
+    struct.pack_into("<I", blob, table + 4, 0xFFFFFFFF)
+    (tmp_path / "bad.laz").write_bytes(bytes(blob))
+    code = (
+        "import sys\nfrom metareg.io import read_points\n"
+        "try:\n    read_points(sys.argv[1])\nexcept ValueError as err:\n    print(err)\n"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", code, str(tmp_path / "bad.laz")], capture_output=True, text=True
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert f"Cannot read {tmp_path / 'bad.laz'}: its LAZ chunk table claims 4294967295 chunks" in run.stdout
+
+
+def test_missing_optional_packages_say_what_to_install(tmp_path, monkeypatch):
+    write_points(tmp_path / "a.pcd", np.zeros((2, 3)))
+    write_points(tmp_path / "a.las", np.zeros((2, 3)))
+    monkeypatch.setitem(sys.modules, "pypcd4", None)  # makes `import pypcd4` fail
+    monkeypatch.setitem(sys.modules, "laspy", None)
+    with pytest.raises(ImportError, match=r"a\.pcd needs the pypcd4 package.*pip install pypcd4"):
+        read_points(tmp_path / "a.pcd")
+    with pytest.raises(ImportError, match=r"a\.las needs the laspy package.*pip install laspy lazrs"):
+        read_points(tmp_path / "a.las")
+    with pytest.raises(ImportError, match=r"b\.pcd needs the pypcd4 package"):
+        write_points(tmp_path / "b.pcd", np.zeros((2, 3)))
+
+
+def test_new_write_errors_name_the_file(tmp_path):
+    with pytest.raises(ValueError, match="pcd_encoding must be one of ascii, binary, binary_compressed"):
+        write_points(tmp_path / "a.pcd", np.zeros((2, 3)), pcd_encoding="lzf")
+    with pytest.raises(ValueError, match=r"a\.las must be finite"):
+        write_points(tmp_path / "a.las", np.array([[0, 0, np.nan]]))

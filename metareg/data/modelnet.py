@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from ..io import read_mesh
 from .checks import require_dir
 from .noise import apply_noise
 from .synthshapes import MODELNET40_CATEGORIES
@@ -147,42 +148,13 @@ class ModelNet40H5(Dataset):
 
 
 def read_off(path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (V, 3) float64 and triangles (F, 3) int64 of an OFF file (polygons are fan-triangulated).
+    """Vertices (V, 3) float64 and triangles (F, 3) int64 of an OFF file, by :func:`metareg.io.read_mesh`.
 
-    Accepts the ModelNet quirk where the counts follow 'OFF' on the first line ("OFF490 518 0").
+    That is trimesh's OFF reader (polygons become triangle fans). It also reads ModelNet's quirk, the
+    counts straight after the keyword on the first line ("OFF490 518 0"): it splits the text at "OFF"
+    before reading the counts. Errors are one sentence naming the file.
     """
-    try:
-        with open(path) as f:
-            tokens_lines = [ln.split("#")[0].split() for ln in f]
-    except UnicodeDecodeError as e:
-        raise ValueError(f"{path}: not a text OFF file.") from e
-    lines = [t for t in tokens_lines if t]
-    if not lines or not lines[0][0].upper().startswith("OFF"):
-        raise ValueError(f"{path}: not an OFF file (the first line must start with 'OFF').")
-    head = lines[0]
-    rest = head[0][3:]
-    counts = ([rest] if rest else []) + head[1:]
-    body = lines[1:]
-    if len(counts) < 2:
-        counts, body = body[0], body[1:]
-    try:
-        nv, nf = int(counts[0]), int(counts[1])
-        verts = np.array([[float(x) for x in ln[:3]] for ln in body[:nv]], dtype=np.float64).reshape(-1, 3)
-        tris = []
-        for ln in body[nv : nv + nf]:
-            k = int(ln[0])
-            idx = [int(x) for x in ln[1 : 1 + k]]
-            tris += [(idx[0], idx[j], idx[j + 1]) for j in range(1, k - 1)]
-    except (ValueError, IndexError) as e:
-        raise ValueError(f"{path}: malformed OFF body ({e}).") from e
-    faces = np.array(tris, dtype=np.int64).reshape(-1, 3)
-    if len(verts) != nv or len(faces) == 0:
-        raise ValueError(
-            f"{path}: expected {nv} vertices and {nf} faces, found {len(verts)} and no usable faces."
-        )
-    if faces.max() >= nv or faces.min() < 0:
-        raise ValueError(f"{path}: face indices out of range for {nv} vertices.")
-    return verts, faces
+    return read_mesh(path)
 
 
 def sample_mesh(
