@@ -150,7 +150,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--f3d", action="store_true", help="train the F3D baseline (meta-learner off)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--amp", choices=["bf16", "fp16"], help="mixed precision (CUDA only)")
+    p.add_argument(
+        "--amp",
+        choices=["bf16", "fp16"],
+        help="mixed precision autocast: bf16 (CPU or CUDA) or fp16 (CUDA only)",
+    )
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     p.add_argument("--val-every", type=int, default=500, help="validate every N steps (0: never)")
     p.add_argument("--val-limit", type=int, default=None, help="validation pairs per check (default: all)")
@@ -188,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_reproduce)
 
     from . import bench
-    from .register import add_parser as add_register_parser
+    from .register_cli import add_parser as add_register_parser
 
     add_register_parser(sub)
     bench.add_parser(sub)
@@ -202,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     keep_freed_memory()  # see its docstring: halves a paper-width training step on a CPU
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError, ImportError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 

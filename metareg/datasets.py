@@ -26,6 +26,9 @@ __all__ = ["DATASETS", "splits", "ensure_embedded", "EMBEDDED_SIZES"]
 DATASETS = {
     "synthshapes40": ("modelnet", "synthshapes40", True),
     "modelnet40": ("modelnet", "modelnet40_ply_hdf5_2048", False),
+    # The same shapes in users' poses (metareg.data.posed): what the register tool trains on.
+    "synthshapes40_posed": ("posed", "synthshapes40", True),
+    "modelnet40_posed": ("posed", "modelnet40_ply_hdf5_2048", False),
     "flyingshapes3d": ("flyingthings", "flyingshapes3d", True),
     "flyingthings3d": ("flyingthings", "data_processed_maxcut_35_20k_2k_8192", False),
     "kittilike": ("kitti", "kittilike", True),
@@ -50,6 +53,9 @@ def ensure_embedded(
     """The folder of an embedded dataset, generating it first if it is not there yet."""
     folder = _folder(name, root)
     kind, _, embedded = DATASETS[name]
+    if kind == "posed":
+        kind = "modelnet"
+        name = name.replace("_posed", "")
     if not embedded:
         if not folder.is_dir():
             script = {"modelnet": "download_modelnet40", "flyingthings": "download_flyingthings3d"}.get(
@@ -99,7 +105,8 @@ def splits(
     """(train, validation, test) datasets of a named set.
 
     Args:
-        noise: 'gd', 'di' or 'po' (ModelNet-style sets only; applied to the test pairs).
+        noise: 'gd', 'di' or 'po' (ModelNet-style sets only; applied to the test pairs; the
+            posed sets train on a mixture of all three and test on the one given, else clean).
         num_points: points per frame the scene-flow loaders sample (FlyingThings3D: random for
             training, the first ``num_points`` for testing; KITTI: 16384 in the paper).
     Returns:
@@ -113,6 +120,14 @@ def splits(
         train, test = modelnet40_pairs(folder, setting="unseen", noise=None, seed=seed)
         if noise:
             _, test = modelnet40_pairs(folder, setting="unseen", noise=noise, seed=seed)
+        return (*_hold_out(train), test)
+    if kind == "posed":
+        from .data import SEEN_LABELS, UNSEEN_LABELS, ModelNet40H5
+        from .data.posed import PosedPairs
+
+        train = PosedPairs(ModelNet40H5(folder, "train", categories=SEEN_LABELS), train=True, seed=seed)
+        test_clouds = ModelNet40H5(folder, "test", categories=UNSEEN_LABELS)
+        test = PosedPairs(test_clouds, train=False, seed=seed, noise=noise or "clean")
         return (*_hold_out(train), test)
     if noise:
         raise ValueError(f"--noise applies to ModelNet-style pairs, not to {name}.")

@@ -130,7 +130,7 @@ class Trainer:
         out_dir: where checkpoints and logs go.
         val_set: held-out pairs for validation (never the test split).
         val_every: validate every this many steps (0: never); ckpt_every: checkpoint period.
-        device: 'cpu' or 'cuda'; amp: None, 'bf16' or 'fp16' (CUDA only).
+        device: 'cpu' or 'cuda'; amp: None, 'bf16' (CPU or CUDA) or 'fp16' (CUDA only).
         resume: continue from ``out_dir/checkpoint.pt`` (its configuration must equal ``config``).
         val_limit: evaluate only the first this many validation pairs (None: all).
     """
@@ -158,8 +158,10 @@ class Trainer:
         self.device = torch.device(device)
         if amp not in (None, "bf16", "fp16"):
             raise ValueError(f"amp must be None, 'bf16' or 'fp16', got {amp!r}.")
-        if amp and self.device.type != "cuda":
-            raise ValueError("Mixed precision (--amp) needs a CUDA device.")
+        if amp == "fp16" and self.device.type != "cuda":
+            # float16 needs a loss scaler and has no fast CPU kernels; bfloat16 runs on CPUs with
+            # AMX / AVX-512-BF16 (see the README's performance section for what it measures).
+            raise ValueError("--amp fp16 needs a CUDA device; on a CPU use --amp bf16.")
         self.amp, self.num_workers, self.progress, self.val_limit = amp, num_workers, progress, val_limit
         self.rank, self.world = _distributed()
         self.checkpoint_path = self.out_dir / "checkpoint.pt"
@@ -259,7 +261,7 @@ class Trainer:
         if self.amp is None:
             return contextlib.nullcontext()
         dtype = torch.bfloat16 if self.amp == "bf16" else torch.float16
-        return torch.autocast("cuda", dtype=dtype)
+        return torch.autocast(self.device.type, dtype=dtype)
 
     # ------------------------------------------------------------------ training
     def validate(self) -> dict:

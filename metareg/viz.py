@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,12 @@ __all__ = [
     "plot_vs_paper",
     "plot_latents",
     "plot_matrices",
+    "render_registration",
+    "COLORS",
 ]
+
+#: Paper colours: source red, target green, warped source blue.
+COLORS = {"source": (0.85, 0.1, 0.1), "target": (0.1, 0.65, 0.1), "warped": (0.1, 0.25, 0.9)}
 
 RED, GREEN, BLUE = "#d62728", "#2ca02c", "#1f77b4"
 
@@ -270,3 +276,124 @@ def plot_matrices(matrices, titles, suptitle=None, symmetric=True):
     if suptitle:
         fig.suptitle(suptitle)
     return fig
+
+
+# --------------------------------------------------------------------------------------------------
+# Registration pictures (off-screen pyvista, matplotlib fallback)
+# --------------------------------------------------------------------------------------------------
+def _subsample(x: np.ndarray, max_points: int, rng: np.random.Generator) -> np.ndarray:
+    return x if len(x) <= max_points else x[rng.choice(len(x), max_points, replace=False)]
+
+
+def render_registration(
+    source,
+    target,
+    warped,
+    path: str | os.PathLike,
+    max_points: int = 20000,
+    backend: str = "auto",
+    title: str | None = None,
+) -> Path:
+    """Draw the registration in the paper's colours and save it as an image; returns the path.
+
+    Two panels share one fixed camera: before (source red, target green) and after (warped source
+    blue, target green). pyvista renders off-screen; where it cannot (no pyvista, no OpenGL), the
+    same picture is drawn with matplotlib.
+
+    Args:
+        source (N, 3), target (M, 3), warped (N, 3): clouds in any units.
+        max_points: points drawn per cloud (a seeded random subset beyond that).
+        backend: 'auto' (pyvista, falling back to matplotlib), 'pyvista' or 'matplotlib'.
+    """
+    from .refine import as_cloud
+
+    source, target, warped = (
+        as_cloud(x, n) for x, n in ((source, "source"), (target, "target"), (warped, "warped"))
+    )
+    if backend not in ("auto", "pyvista", "matplotlib"):
+        raise ValueError(f"backend must be 'auto', 'pyvista' or 'matplotlib', got {backend!r}.")
+    rng = np.random.default_rng(0)
+    source, target, warped = (_subsample(x, max_points, rng) for x in (source, target, warped))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if backend in ("auto", "pyvista"):
+        try:
+            _render_pyvista(source, target, warped, path, title)
+            return path
+        except Exception as err:  # no pyvista, no OpenGL context, ...: any of them means "fall back"
+            if backend == "pyvista":
+                raise
+            warnings.warn(f"pyvista could not render ({err}); drawing {path} with matplotlib.", stacklevel=2)
+    _render_matplotlib(source, target, warped, path, title)
+    return path
+
+
+def _camera(clouds) -> tuple[np.ndarray, float]:
+    """Centre of the clouds' bounding box and the radius of the ball around it that holds them all."""
+    allpts = np.concatenate(clouds)
+    center = (allpts.min(0) + allpts.max(0)) / 2
+    return center, float(np.linalg.norm(allpts - center, axis=1).max()) or 1.0
+
+
+def _render_pyvista(source, target, warped, path: Path, title: str | None) -> None:
+    # Off-screen without X: the EGL window avoids VTK's "bad X server connection" noise.
+    os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista as pv
+
+    center, radius = _camera((source, target, warped))
+    # A fixed three-quarter view from +x, +y, +z; VTK's 30 degree view angle sees a ball of radius r
+    # whole from r / sin(15 deg).
+    direction = np.array([1.1, 0.8, 1.4])
+    eye = center + radius / np.sin(np.deg2rad(15)) * direction / np.linalg.norm(direction)
+    panels = (
+        ("before: source (red), target (green)", (("target", target), ("source", source))),
+        ("after: warped source (blue), target (green)", (("target", target), ("warped", warped))),
+    )
+    plotter = pv.Plotter(off_screen=True, shape=(1, 2), window_size=(1600, 800), border=False)
+    try:
+        plotter.set_background("white")
+        for col, (label, clouds) in enumerate(panels):
+            plotter.subplot(0, col)
+            for name, pts in clouds:
+                plotter.add_points(
+                    pv.PolyData(np.ascontiguousarray(pts, dtype=np.float32)),
+                    color=COLORS[name],
+                    point_size=6,
+                    render_points_as_spheres=True,
+                )
+            plotter.add_text(
+                label if title is None or col else f"{title}\n{label}", font_size=11, color="black"
+            )
+            plotter.camera_position = [tuple(eye), tuple(center), (0.0, 1.0, 0.0)]
+        plotter.screenshot(str(path))
+    finally:
+        plotter.close()
+
+
+def _render_matplotlib(source, target, warped, path: Path, title: str | None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    center, radius = _camera((source, target, warped))
+    fig = plt.figure(figsize=(12, 6))
+    panels = (
+        ("before: source (red), target (green)", (("target", target), ("source", source))),
+        ("after: warped source (blue), target (green)", (("target", target), ("warped", warped))),
+    )
+    for col, (label, clouds) in enumerate(panels):
+        ax = fig.add_subplot(1, 2, col + 1, projection="3d")
+        for name, pts in clouds:
+            ax.scatter(pts[:, 0], pts[:, 2], pts[:, 1], s=2, color=COLORS[name], label=name, depthshade=False)
+        for setlim, i in ((ax.set_xlim, 0), (ax.set_ylim, 2), (ax.set_zlim, 1)):
+            setlim(center[i] - radius, center[i] + radius)
+        ax.view_init(elev=25, azim=-60)
+        ax.set_title(label, fontsize=10)
+        ax.legend(loc="upper right", markerscale=4)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,5 +1,6 @@
 """metareg.register: shapes for any N and M, results in the input's units (the normalisation
-contract), the rigid fit, the checkpoint lookup, the picture and the command line."""
+contract), the rigid iterations and polish, the quality report, the checkpoint lookup, the
+picture and the command line."""
 
 import argparse
 import warnings
@@ -11,10 +12,14 @@ from torch import nn
 
 import metareg.register as reg
 from metareg.checkpoint import save_checkpoint
+from metareg.cli import main as cli_main
 from metareg.config import preset
 from metareg.io import read_points, write_points
 from metareg.meta import MetaRegistration
-from metareg.register import add_parser, normalisation, register, render_registration, resolve_checkpoint, run
+from metareg.refine import rotation_angle_deg
+from metareg.register import normalisation, register, resolve_checkpoint
+from metareg.register_cli import EXIT_POOR, add_parser, run
+from metareg.viz import render_registration
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -62,6 +67,21 @@ class RigidFlow(nn.Module):
         return {"flow": source @ self.R.T + self.t - source}
 
 
+class NearestFlow(nn.Module):
+    """Stands in for a model that only half-knows the answer: each source point flows to its
+    nearest target point. Iterated with a robust fit this is ICP, which closes a small rotation
+    exactly, so the iteration loop, its frames and units can be checked against the truth."""
+
+    def __init__(self):
+        super().__init__()
+        self.config = preset("tiny")
+        self.dummy = nn.Parameter(torch.zeros(1))
+
+    def forward(self, source, target):
+        d = torch.cdist(source, target)
+        return {"flow": target[0, d[0].argmin(1)][None] - source}
+
+
 def _rotation(ax, ay, az):
     from metareg.data.modelnet import euler_to_matrix
 
@@ -96,7 +116,8 @@ def test_scaling_both_inputs_scales_the_flow(tiny):
     np.testing.assert_allclose(big.flow, 1000 * r.flow, rtol=0, atol=1000 * tol)
     np.testing.assert_allclose(big.R, r.R, atol=1e-6)
     np.testing.assert_allclose(big.t, 1000 * r.t, atol=1000 * tol)
-    assert big.residual == pytest.approx(1000 * r.residual, rel=1e-4)
+    assert big.quality.rms == pytest.approx(1000 * r.quality.rms, rel=1e-4)
+    assert big.quality.inlier_fraction == r.quality.inlier_fraction
 
 
 def test_moving_both_inputs_leaves_the_flow(tiny):
@@ -114,28 +135,100 @@ def test_same_seed_same_result_and_samplings_average(tiny):
 
 
 def test_normalisation_is_the_training_frame():
+    # The tool model's training pairs are normalised by this very function (metareg.data.posed).
+    from metareg.data.posed import register_frame
+
+    assert normalisation is register_frame
     s, _ = _clouds()
     center, scale = normalisation(s * 7 + 3)
     x = (s * 7 + 3 - center) * scale
     np.testing.assert_allclose(x.mean(0), 0, atol=1e-12)
-    assert np.linalg.norm(x, axis=1).max() == pytest.approx(10.0)
+    # The robust radius: the 90th percentile of the distances, over 0.82, is 10.
+    assert np.quantile(np.linalg.norm(x, axis=1), 0.9) / 0.82 == pytest.approx(10.0)
+    # Outliers in the cloud's bounding cube (as P.O.) barely change it; the largest radius
+    # would shrink the shape by a fifth.
+    g = np.random.default_rng(2)
+    with_outliers = np.vstack([s, g.uniform(s.min(0), s.max(0), (6, 3))])
+    assert normalisation(with_outliers)[1] == pytest.approx(normalisation(s)[1], rel=0.03)
 
 
-def test_rigid_fit_on_a_perfect_flow_is_exact():
-    # Source of exactly num_points points: every one is sampled, so the carried flow is exact.
-    g = np.random.default_rng(1)
-    s = g.normal(size=(128, 3)) * 40 + [500, -20, 7]
-    R, t = _rotation(0.3, -0.5, 0.8), np.array([12.0, -3.0, 40.0])
-    target = s @ R.T + t
-    # x' = R x + t in user units is x' -> R x + (R c + t - c) scale in model space.
-    c, scale = normalisation(s)
-    model = RigidFlow(R, (R @ c + t - c) * scale)
-    r = register(s, target, model=model, rigid=True)
+def _posed(seed=1, n=128, angles=(0.3, -0.5, 0.8)):
+    g = np.random.default_rng(seed)
+    s = g.normal(size=(n, 3)) * [40, 25, 10] + [500, -20, 7]
+    R, t = _rotation(*angles), np.array([12.0, -3.0, 40.0])
+    return s, s @ R.T + t, R, t
+
+
+def test_one_application_of_a_perfect_model_is_exact():
+    # Source of exactly num_points points: every one is sampled, so the fit sees the exact flow.
+    s, target, R, t = _posed()
+    # register starts with the centroids on each other and shows the model the source centred
+    # where it then lies; the target being the source moved, what is left is R about the centroid.
+    model = RigidFlow(R, np.zeros(3))
+    r = register(s, target, model=model, rigid=True, refine="none", iterations=1)
     np.testing.assert_allclose(r.R, R, atol=1e-6)
     np.testing.assert_allclose(r.t, t, atol=1e-3)
     np.testing.assert_allclose(r.transform[:3, :3], R, atol=1e-6)
     np.testing.assert_allclose(r.transform[3], [0, 0, 0, 1])
-    assert r.residual < 1e-3 and r.rigid_rms < 1e-3 and r.warped_rms < 1e-3
+    np.testing.assert_allclose(r.warped, target, atol=1e-3)
+    assert r.quality.inlier_fraction == 1.0 and r.quality.rms < 1e-3 and r.iterations == 1
+
+
+def test_iterations_close_what_one_application_leaves():
+    # A nearest-point flow gets a 6-degree rotation only partly right in one application; the
+    # loop re-predicts from where the source now lies until the update is below the tolerance.
+    s, target, R, t = _posed(angles=(0.2, -0.15, 0.2), n=128)
+    one = register(s, target, model=NearestFlow(), rigid=True, refine="none", iterations=1)
+    many = register(
+        s, target, model=NearestFlow(), rigid=True, refine="none", iterations=50, tolerance_deg=1e-4
+    )
+    err_one = rotation_angle_deg(one.R.T @ R)
+    err_many = rotation_angle_deg(many.R.T @ R)
+    assert err_one > 0.5 and err_many < 1e-3, (err_one, err_many)
+    assert many.converged and 1 < many.iterations < 50 and len(many.history) == many.iterations
+    np.testing.assert_allclose(many.t, t, atol=1e-3 * np.abs(s).max())
+
+
+def test_polish_finishes_and_reports_its_start():
+    s, target, R, t = _posed(angles=(0.15, -0.1, 0.12), n=400)
+    target = target + np.random.default_rng(3).normal(0, 0.05, target.shape)
+    # A model that predicts nothing: the network start is the identity, the polish does the work.
+    zero = RigidFlow(np.eye(3), np.zeros(3))
+    raw = register(s, target, model=zero, rigid=True, refine="none")
+    done = register(s, target, model=zero, rigid=True, refine="icp")
+    assert rotation_angle_deg(raw.R.T @ R) > 10
+    assert rotation_angle_deg(done.R.T @ R) < 0.5
+    assert done.refine == "icp" and done.start in ("network", "identity") and done.icp_iterations >= 1
+    assert done.quality.inlier_fraction > raw.quality.inlier_fraction
+
+
+def test_poor_alignment_warns():
+    s, _, _, _ = _posed(n=300)
+    # Another cloud altogether: a thin ring where the source is a blob.
+    a = np.random.default_rng(5).uniform(0, 2 * np.pi, 300)
+    other = np.stack([np.cos(a), np.sin(a), 0 * a], 1) * 200 + [9000, 0, 0]
+    with pytest.warns(UserWarning, match=r"the alignment looks poor: only \d+\.\d % of the source points"):
+        r = register(s, other, model=RigidFlow(np.eye(3), np.zeros(3)), rigid=True, refine="none")
+    assert r.poor and r.quality.inlier_fraction < 0.5
+
+
+def test_large_clouds_are_measured_on_a_subset():
+    g = np.random.default_rng(0)
+    s = g.normal(size=(5000, 3))
+    r = register(
+        s, s + 0.01, model=RigidFlow(np.eye(3), np.zeros(3)), rigid=True, refine="none", max_points=1000
+    )
+    assert r.quality.evaluated == 1000 and r.warped.shape == (5000, 3)
+
+
+def test_bad_options_name_the_argument(tiny):
+    s, t = _clouds()
+    with pytest.raises(ValueError, match="refine must be 'icp' or 'none', got 'sharp'"):
+        register(s, t, model=tiny, rigid=True, refine="sharp")
+    with pytest.raises(ValueError, match="iterations must be at least 1"):
+        register(s, t, model=tiny, rigid=True, iterations=0)
+    with pytest.raises(ValueError, match="inlier_threshold must be positive"):
+        register(s, t, model=tiny, inlier_threshold=-1.0)
 
 
 @pytest.mark.parametrize(
@@ -192,7 +285,8 @@ def test_cli_writes_every_file(checkpoint, tmp_path, capsys):
     argv += ["--out", str(out), "--flow", str(flow), "--transform", str(T), "--render", str(pic)]
     assert run(_parse(argv)) == 0
     printed = capsys.readouterr().out
-    assert "rigid transform" in printed and "rigid residual" in printed
+    assert "rigid transform" in printed and "quality: RMS distance to the target" in printed
+    assert "polish: point-to-plane ICP" in printed
     warped = read_points(out)
     v = np.load(flow)
     assert v.shape == (300, 3) and v.dtype == np.float32
@@ -223,18 +317,58 @@ def test_cli_errors(checkpoint, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(reg, "DEFAULT_CHECKPOINT", tmp_path / "none.pt")
     with pytest.raises(FileNotFoundError, match="none is shipped yet"):
         run(_parse([str(tmp_path / "a.npy"), str(tmp_path / "a.npy")]))
-    # The standalone entry point prints one line naming the file and exits with 2.
-    assert (
-        reg.main([str(tmp_path / "missing.ply"), str(tmp_path / "a.npy"), "--checkpoint", str(checkpoint)])
-        == 2
-    )
+    # The command line prints one line naming the file and exits with 2.
+    argv = [
+        "register",
+        str(tmp_path / "missing.ply"),
+        str(tmp_path / "a.npy"),
+        "--checkpoint",
+        str(checkpoint),
+    ]
+    assert cli_main(argv) == 2
     assert "missing.ply does not exist" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="--min-inliers must be a share between 0 and 1"):
+        run(
+            _parse(
+                [
+                    str(tmp_path / "a.npy"),
+                    str(tmp_path / "a.npy"),
+                    "--checkpoint",
+                    str(checkpoint),
+                    "--min-inliers",
+                    "40",
+                ]
+            )
+        )
 
 
-def test_no_warning_for_large_enough_clouds(tiny):
+def test_cli_min_inliers_exit_status(checkpoint, tmp_path, capsys):
+    s, _ = _clouds(300, 10)
+    np.save(tmp_path / "a.npy", s)
+    np.save(tmp_path / "far.npy", s[:, [0, 1]] @ [[1, 0, 0], [0, 0, 0]] * 50 + [1e4, 0, 0])  # a flat line
+    argv = [
+        str(tmp_path / "a.npy"),
+        str(tmp_path / "far.npy"),
+        "--checkpoint",
+        str(checkpoint),
+        "--rigid",
+        "--refine",
+        "none",
+        "--out",
+        str(tmp_path / "w.npy"),
+    ]
+    assert run(_parse(argv)) == 0  # a poor result alone is a warning ...
+    assert "warning: the alignment looks poor" in capsys.readouterr().out
+    assert run(_parse([*argv, "--min-inliers", "0.5"])) == EXIT_POOR  # ... and an error on request
+    assert "fewer than --min-inliers 50 %" in capsys.readouterr().err
+
+
+def test_no_point_count_warning_for_large_enough_clouds(tiny):
     s, t = _clouds(300, 200)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        # An untrained model's result is poor, and says so; nothing else may warn.
+        warnings.filterwarnings("ignore", message="the alignment looks poor")
         register(s, t, model=tiny)
 
 

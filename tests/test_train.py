@@ -182,9 +182,18 @@ def test_distributed_training_on_two_gloo_processes_keeps_ranks_identical(tmp_pa
     assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["step"] == 3  # written by rank 0
 
 
-def test_amp_needs_cuda(tmp_path):
-    with pytest.raises(ValueError, match="CUDA"):
-        Trainer(_config(1), RigidPairs(_clouds(), train=True), tmp_path, amp="bf16", progress=False)
+def test_fp16_needs_cuda_and_bf16_trains_on_a_cpu(tmp_path):
+    with pytest.raises(ValueError, match="--amp fp16 needs a CUDA device; on a CPU use --amp bf16"):
+        Trainer(_config(1), RigidPairs(_clouds(), train=True), tmp_path, amp="fp16", progress=False)
+    torch.manual_seed(0)
+    bf16 = Trainer(
+        _config(2), RigidPairs(_clouds(), train=True), tmp_path / "bf16", amp="bf16", progress=False
+    )
+    fp32 = Trainer(_config(2), RigidPairs(_clouds(), train=True), tmp_path / "fp32", progress=False)
+    a, b = bf16.fit(), fp32.fit()
+    assert math.isfinite(a["loss"]) and math.isfinite(b["loss"])
+    # Autocast really ran the MLPs in bfloat16 (8 significant bits): the losses differ.
+    assert a["loss"] != b["loss"]
 
 
 def test_train_and_evaluate_commands(tmp_path, capsys):

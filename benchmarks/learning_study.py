@@ -1,0 +1,213 @@
+"""The learning study of issue 13: what limits learning on SynthShapes40 within a CPU budget.
+
+Each variant is one training (``python -m metareg train``) that changes one thing against the
+``base`` run (the ``cpu`` preset, F3D unless it says "meta", batch 16, constant lr 1e-3), with
+validation on held-out *training* shapes every ``--val-every`` steps (never the test split).
+
+    python benchmarks/learning_study.py run --root /work/runs/study --jobs 2 [names...]
+    python benchmarks/learning_study.py report --root /work/runs/study --out results/study
+
+``run`` trains the named variants (default: all), ``jobs`` at a time with one thread each, and
+resumes a run whose checkpoint exists. ``report`` draws the validation EPE against step and
+against wall-clock seconds and writes a table (``results/study/README.md`` is written by hand
+from it, with the conclusions).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+# name -> (configuration overrides on the cpu preset, extra train arguments, what it tests)
+BASE = {"train": {"lr_decay": 1.0, "steps": 2000}}
+VARIANTS: dict[str, tuple[dict, list[str], str]] = {
+    "base": ({}, ["--f3d"], "cpu preset, F3D, batch 16, lr 1e-3 constant"),
+    "meta": ({}, [], "the same with the meta-learner (ours)"),
+    "fe_k64": ({"learner": {"fe_nsample": 64}}, ["--f3d"], "flow embedding sees all 64 target centres"),
+    "lr_decay": (
+        {"train": {"lr_decay": 0.7, "lr_decay_steps": 300}},
+        ["--f3d"],
+        "lr x0.7 every 300 steps",
+    ),
+    "lr_3e-3": ({"train": {"lr": 3e-3}}, ["--f3d"], "lr 3e-3 constant"),
+    "batch8": ({"train": {"batch_size": 8, "steps": 4000}}, ["--f3d"], "batch 8, twice the steps"),
+    "no_cycle": ({"loss": {"cycle_weight": 0.0}}, ["--f3d"], "no cycle-consistency term"),
+    "points1024": (
+        {
+            "learner": {"npoint": [512, 128, 32, 8], "radius": [0.7, 1.4, 2.8, 5.6]},
+            "train": {"num_points": 1024},
+        },
+        ["--f3d"],
+        "1024 points, twice the centres, radii / sqrt(2)",
+    ),
+    "wide": (
+        {
+            "learner": {
+                "sa_widths": [[32, 32, 64], [64, 64, 128], [128, 128, 256], [256, 256, 512]],
+                "fe_widths": [128, 128, 128],
+                "up_mlp": [[], [128, 128, 256], [128, 128, 256]],
+                "up_mlp2": [[256, 256], [256], [256]],
+                "fp_widths": [256, 256],
+                "head_widths": [128, 3],
+            }
+        },
+        ["--f3d"],
+        "paper widths (2x the cpu preset)",
+    ),
+    "bf16": ({}, ["--f3d", "--amp", "bf16"], "base under CPU bfloat16 autocast"),
+}
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _command(name: str, root: Path, data_root: str, val_every: int) -> list[str]:
+    overrides, extra, _ = VARIANTS[name]
+    run = root / name
+    run.mkdir(parents=True, exist_ok=True)
+    config = run / "study.yaml"
+    config.write_text(yaml.safe_dump({"preset": "cpu", **_merge(BASE, overrides)}, sort_keys=False))
+    cmd = [
+        sys.executable,
+        "-m",
+        "metareg",
+        "train",
+        "--config",
+        str(config),
+        "--dataset",
+        "synthshapes40",
+        "--data-root",
+        data_root,
+        "--out",
+        str(run),
+        "--val-every",
+        str(val_every),
+        "--ckpt-every",
+        "250",
+        *extra,
+    ]
+    if (run / "checkpoint.pt").exists():
+        cmd.append("--resume")
+    return cmd
+
+
+def run(names: list[str], root: Path, jobs: int, data_root: str, val_every: int) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    pending, active = list(names), []
+    while pending or active:
+        while pending and len(active) < jobs:
+            name = pending.pop(0)
+            log = open(root / f"{name}.log", "a")
+            print(f"{time.strftime('%H:%M:%S')} start {name}", flush=True)
+            active.append(
+                (
+                    name,
+                    subprocess.Popen(
+                        _command(name, root, data_root, val_every),
+                        env=env,
+                        stdout=log,
+                        stderr=subprocess.STDOUT,
+                    ),
+                )
+            )
+        time.sleep(5)
+        for item in list(active):
+            if item[1].poll() is not None:
+                print(f"{time.strftime('%H:%M:%S')} done {item[0]} rc={item[1].returncode}", flush=True)
+                active.remove(item)
+
+
+def _rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def report(root: Path, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5))
+    summary = {}
+    for name, (_, _, what) in VARIANTS.items():
+        val, train = _rows(root / name / "val.csv"), _rows(root / name / "train.csv")
+        if not val or not train:
+            continue
+        # Seconds at each validated step, from the training log (validation time excluded).
+        seconds = {int(r["step"]): r["seconds"] for r in train}
+        steps = [int(r["step"]) for r in val]
+        sec = [seconds.get(s, float("nan")) for s in steps]
+        epe = [r["epe"] for r in val]
+        ax1.plot(steps, epe, marker=".", label=name)
+        ax2.plot(sec, epe, marker=".", label=name)
+        summary[name] = {
+            "what": what,
+            "steps": steps[-1],
+            "seconds": sec[-1],
+            "s_per_step": train[-1]["seconds"] / train[-1]["step"],
+            "val_epe": epe[-1],
+            "best_val_epe": min(epe),
+            "val_rot_err_deg": val[-1].get("rot_err_deg"),
+            "curve": list(zip(steps, epe)),
+        }
+    for ax, xl in ((ax1, "step"), (ax2, "training seconds (one thread, two runs side by side)")):
+        ax.set_xlabel(xl)
+        ax.set_ylabel("validation EPE (held-out training shapes)")
+        ax.set_yscale("log")
+        ax.grid(True, which="both", alpha=0.3)
+    ax1.legend(fontsize=8)
+    fig.suptitle("SynthShapes40, cpu preset: validation EPE")
+    fig.tight_layout()
+    fig.savefig(out / "learning_curves.png", dpi=110)
+    (out / "study.json").write_text(json.dumps(summary, indent=1))
+    lines = [
+        "| run | what | steps | s/step | val EPE (last) | best | rot. err (deg) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, s in summary.items():
+        rot = "" if s["val_rot_err_deg"] is None else f"{s['val_rot_err_deg']:.1f}"
+        lines.append(
+            f"| {name} | {s['what']} | {s['steps']} | {s['s_per_step']:.2f} | {s['val_epe']:.3f} | "
+            f"{s['best_val_epe']:.3f} | {rot} |"
+        )
+    (out / "study_table.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("action", choices=["run", "report"])
+    p.add_argument("names", nargs="*", help=f"variants (default: all): {', '.join(VARIANTS)}")
+    p.add_argument("--root", type=Path, required=True, help="run folders (keep outside the work tree)")
+    p.add_argument("--out", type=Path, default=Path("results/study"))
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--data-root", default="data")
+    p.add_argument("--val-every", type=int, default=250)
+    a = p.parse_intermixed_args()
+    unknown = [n for n in a.names if n not in VARIANTS]
+    if unknown:
+        p.error(f"unknown variant(s) {', '.join(unknown)}; expected among {', '.join(VARIANTS)}")
+    if a.action == "run":
+        run(a.names or list(VARIANTS), a.root, a.jobs, a.data_root, a.val_every)
+    else:
+        report(a.root, a.out)
+
+
+if __name__ == "__main__":
+    main()
