@@ -63,6 +63,17 @@ VARIANTS: dict[str, tuple[dict, list[str], str]] = {
         "paper widths (2x the cpu preset)",
     ),
     "bf16": ({}, ["--f3d", "--amp", "bf16"], "base under CPU bfloat16 autocast"),
+    # Scene flow (FlyingShapes3D): the quick preset's 512 points per frame against the paper's 2048
+    # (at 512 the point spacing, 0.47 m, equals the median flow, 0.45 m).
+    "scene512": ({"train": {"steps": 1500}}, ["--f3d", "--dataset", "flyingshapes3d"], "scenes, 512 points"),
+    "scene2048": (
+        {
+            "learner": {"npoint": [512, 128, 32, 8], "radius": [0.5, 1.0, 2.0, 4.0]},
+            "train": {"num_points": 2048, "steps": 1500},
+        },
+        ["--f3d", "--dataset", "flyingshapes3d"],
+        "scenes, 2048 points (the paper's), centres x2, the paper's radii",
+    ),
 }
 
 
@@ -96,7 +107,7 @@ def _command(name: str, root: Path, data_root: str, val_every: int) -> list[str]
         str(val_every),
         "--ckpt-every",
         "250",
-        *extra,
+        *extra,  # a --dataset here overrides the one above (argparse keeps the last)
     ]
     if (run / "checkpoint.pt").exists():
         cmd.append("--resume")

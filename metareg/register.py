@@ -76,6 +76,8 @@ PAPER_CHECKPOINT = _PRETRAINED / "cpu_synthshapes.pt"
 POOR_INLIER_FRACTION = 0.5
 #: The default inlier distance as a share of the source's robust radius.
 INLIER_SHARE = 0.05
+#: Source points the polish compares its starts on, and finishes the best start with.
+SELECT_POINTS, POLISH_POINTS = 1000, 5000
 
 #: Model-space radius of the source (kept for older callers' arithmetic).
 MODEL_RADIUS = FRAME_RADIUS
@@ -447,20 +449,23 @@ def _rigid_mode(
     }
     if refine == "icp":
         polish_rng = np.random.default_rng(rng.integers(2**62))
-        src_w = _subset(src_n, min(max_points, 5000), polish_rng)
+        src_w = _subset(src_n, min(max_points, POLISH_POINTS), polish_rng)
+        src_c = src_w[: min(len(src_w), SELECT_POINTS)]  # src_w is already in random order
         tgt_w = _subset(tgt_n, max_points, polish_rng)
         tree = cKDTree(tgt_w)
         normals = estimate_normals(tgt_w, tree=tree)
+        polish = {"target_tree": tree, "target_normals": normals, "min_distance": threshold_n}
+        # Every start is polished on a few points; only the best is then polished on all of them.
         best = None
         starts = (("network", (R, t)), ("centroids", centroids), ("identity", (np.eye(3), np.zeros(3))))
         for start, (R0, t0) in starts:
-            Rp, tp, its = icp(
-                src_w, tgt_w, R0, t0, target_tree=tree, target_normals=normals, min_distance=threshold_n
-            )
-            q = alignment_quality(src_w @ Rp.T + tp, None, threshold_n, target_tree=tree)
+            Rp, tp, its = icp(src_c, tgt_w, R0, t0, max_iterations=20, **polish)
+            q = alignment_quality(src_c @ Rp.T + tp, None, threshold_n, target_tree=tree)
             score = (q.inlier_fraction, -q.inlier_rms if np.isfinite(q.inlier_rms) else -np.inf)
             if best is None or score > best[0]:
                 best = (score, start, Rp, tp, its)
-        _, fields["start"], R, t, fields["icp_iterations"] = best
+        _, fields["start"], R, t, its = best
+        R, t, more = icp(src_w, tgt_w, R, t, **polish)
+        fields["icp_iterations"] = its + more
     fields["R"], fields["t"] = R, t
     return src_n @ R.T + t - src_n, fields

@@ -1,0 +1,449 @@
+"""The registration benchmark of ``register``: what a user with two scans gets, against ICP and Open3D.
+
+    python benchmarks/registration.py --pairs 100 --out results/register [--checkpoint PATH]
+
+Pairs: unseen SynthShapes40 shapes (test split, categories 20-39, never trained on), their meshes
+regenerated from the dataset's seeds; source and target are 2048 points each, sampled
+*independently* from the mesh (no shared points), in the unit sphere x 10. Pose: Euler angles about
+x, y, z each uniform in [-45, 45] degrees (either sign), translation uniform in [-5, 5]^3.
+Conditions (the paper's strengths): clean; G.D. (Gaussian drift, std 0.05, both clouds); D.I.
+(each cloud keeps the 75 % of its points nearest to a random point of its own); P.O. (148 of
+2048 = 7.2 % outliers, uniform in each cloud's bounding cube). Every pair is seeded by its index.
+
+Methods, all on the same pairs:
+- ``network``: one application of the model and a robust Kabsch fit (``register(rigid=True,
+  refine='none', iterations=1)``);
+- ``network + iterations``: the same iterated to convergence (at most 8);
+- ``register``: the default, iterations then the point-to-plane polish from three starts;
+- ``ICP``: the project's point-to-point ICP from the identity (:func:`metareg.baselines.icp`,
+  50 iterations), what the paper's tables use;
+- ``Open3D``: FPFH features + RANSAC + point-to-plane ICP (Open3D's global registration
+  pipeline with its tutorial's settings scaled to the cloud size), when ``open3d`` is installed.
+
+Reported per condition and method: rotation error (geodesic, degrees: median, mean, share under
+1, 2 and 5 degrees), translation error (median) and wall-clock time per pair.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from metareg.baselines import icp as torch_icp
+from metareg.checkpoint import load_model
+from metareg.data.modelnet import euler_to_matrix
+from metareg.data.synthshapes import make_mesh
+from metareg.refine import rotation_angle_deg
+from metareg.register import DEFAULT_CHECKPOINT, register
+
+CONDITIONS = ("clean", "gd", "di", "po")
+SCALE = 10.0
+
+
+def make_pair(index: int, condition: str, num_points: int = 2048, seed: int = 0):
+    """(source, target, R, t) of benchmark pair ``index``: target = R source + t before noise."""
+    import trimesh
+
+    label = 20 + index % 20  # unseen categories, in turn
+    item = index // 20  # the item-th test shape of that category
+    mesh = make_mesh(label, np.random.default_rng([seed, 1, label, item]))  # the dataset's own seed
+    g = np.random.default_rng([seed, 11, index])
+    dense = trimesh.sample.sample_surface(mesh, 8192, seed=g)[0]
+    c = dense.mean(0)
+    r = np.linalg.norm(dense - c, axis=1).max()
+    src = (trimesh.sample.sample_surface(mesh, num_points, seed=g)[0] - c) / r * SCALE
+    tgt = (trimesh.sample.sample_surface(mesh, num_points, seed=g)[0] - c) / r * SCALE
+    R = euler_to_matrix(*np.deg2rad(g.uniform(-45.0, 45.0, 3)))
+    t = g.uniform(-0.5, 0.5, 3) * SCALE
+    tgt = tgt @ R.T + t
+    if condition == "gd":
+        src = src + g.normal(0, 0.05, src.shape)
+        tgt = tgt + g.normal(0, 0.05, tgt.shape)
+    elif condition == "di":
+        src, tgt = _crop(src, g), _crop(tgt, g)
+    elif condition == "po":
+        src, tgt = _outliers(src, g), _outliers(tgt, g)
+    return src, tgt, R, t
+
+
+def real_meshes() -> dict:
+    """Meshes that no one here made, from installed packages: VTK's example models that pyvista
+    ships (an airplane CAD model, an ant, a nut), and pybullet's data models when pybullet is
+    installed (optional). name -> trimesh.Trimesh."""
+    import os
+
+    import trimesh
+
+    found = {}
+    import pyvista
+
+    folder = os.path.dirname(pyvista.examples.__file__)
+    for name in ("airplane", "ant", "nut"):
+        found[f"vtk {name}"] = trimesh.load(os.path.join(folder, f"{name}.ply"), force="mesh")
+    try:
+        import pybullet_data
+
+        root = pybullet_data.getDataPath()
+        # the scanned Stanford bunny, toys, a mug, robot and vehicle CAD parts
+        for rel in (
+            "bunny.obj",
+            "duck.obj",
+            "teddy_vhacd.obj",
+            "objects/mug.obj",
+            "kuka_iiwa/meshes/link_2.stl",
+            "laikago/chassis.stl",
+            "bicycle/files/frame_scaled.stl",
+            "husky/meshes/base_link.stl",
+            "differential/diff_carrier.stl",
+        ):
+            path = os.path.join(root, rel)
+            if os.path.exists(path):
+                found[f"pybullet {rel}"] = trimesh.load(path, force="mesh")
+    except ImportError:
+        pass
+    return found
+
+
+def real_pair(mesh, index: int, num_points: int = 2048):
+    """(source, target, R, t) on a real mesh: independent samplings, the benchmark's pose range."""
+    import trimesh
+
+    g = np.random.default_rng([21, index])
+    src = trimesh.sample.sample_surface(mesh, num_points, seed=g)[0]
+    tgt = trimesh.sample.sample_surface(mesh, num_points, seed=g)[0]
+    size = np.linalg.norm(src - src.mean(0), axis=1).max()
+    R = euler_to_matrix(*np.deg2rad(g.uniform(-45.0, 45.0, 3)))
+    t = g.uniform(-0.5, 0.5, 3) * size
+    return src, tgt @ R.T + t, R, t
+
+
+def real_benchmark(poses: int, checkpoint: Path) -> dict:
+    model, _ = load_model(checkpoint)
+    out = {}
+    for name, mesh in real_meshes().items():
+        rows = []
+        for i in range(poses):
+            src, tgt, R, t = real_pair(mesh, i)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                r = register(src, tgt, model=model, rigid=True)
+                net = register(src, tgt, model=model, rigid=True, refine="none")
+            R_icp, _ = _icp(src, tgt)
+            rows.append(
+                {
+                    "angle_deg": rotation_angle_deg(R),
+                    "register_deg": rotation_angle_deg(r.R.T @ R),
+                    "network_iterations_deg": rotation_angle_deg(net.R.T @ R),
+                    "icp_deg": rotation_angle_deg(R_icp.T @ R),
+                    "start": r.start,
+                    "inliers": r.quality.inlier_fraction,
+                    "seconds": r.seconds,
+                }
+            )
+        out[name] = rows
+        worst = max(x["register_deg"] for x in rows)
+        print(
+            f"{name}: {mesh.vertices.shape[0]} vertices; register worst {worst:.2f} deg over {poses} poses; "
+            f"ICP worst {max(x['icp_deg'] for x in rows):.2f}",
+            flush=True,
+        )
+    return out
+
+
+def format_real(result: dict) -> str:
+    lines = [
+        "| mesh | poses | register: worst (deg) | median | under 2 deg | network + iterations: median "
+        "| ICP: median | ICP under 2 deg |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, rows in result.items():
+        reg = np.array([r["register_deg"] for r in rows])
+        net = np.array([r["network_iterations_deg"] for r in rows])
+        icp_ = np.array([r["icp_deg"] for r in rows])
+        lines.append(
+            f"| {name} | {len(rows)} | {reg.max():.2f} | {np.median(reg):.2f} | "
+            f"{100 * (reg < 2).mean():.0f} % | "
+            f"{np.median(net):.2f} | {np.median(icp_):.2f} | {100 * (icp_ < 2).mean():.0f} % |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def big_scan(folder: Path, checkpoint: Path, source_points: int = 1_000_000, target_points: int = 800_000):
+    """A 1,000,000-point source against an 800,000-point target: `register --rigid` from the shell.
+
+    The example toilet mesh (millimetres) sampled twice independently, the target moved by a
+    known motion, both written as binary PLY; the command runs in a fresh process whose wall time
+    and peak memory (maximum resident set) are measured, reading and writing files included.
+    """
+    import resource
+    import subprocess
+    import sys
+
+    import trimesh
+
+    from metareg.io import write_points
+
+    folder.mkdir(parents=True, exist_ok=True)
+    mesh = trimesh.load(Path(__file__).resolve().parents[1] / "examples" / "toilet_mesh.stl", force="mesh")
+    g = np.random.default_rng(5)
+    src = trimesh.sample.sample_surface(mesh, source_points, seed=g)[0]
+    tgt = trimesh.sample.sample_surface(mesh, target_points, seed=g)[0]
+    R = euler_to_matrix(*np.deg2rad([30.0, -25.0, 40.0]))
+    t = np.array([40.0, -25.0, 60.0])
+    write_points(folder / "source.ply", src.astype(np.float32))
+    write_points(folder / "target.ply", (tgt @ R.T + t).astype(np.float32))
+    cmd = [
+        sys.executable,
+        "-m",
+        "metareg",
+        "register",
+        str(folder / "source.ply"),
+        str(folder / "target.ply"),
+        "--rigid",
+        "--checkpoint",
+        str(checkpoint),
+        "--out",
+        str(folder / "moved.ply"),
+        "--transform",
+        str(folder / "T.txt"),
+        "--no-progress",
+    ]
+    start = time.perf_counter()
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"register failed: {done.stderr[-2000:]}")
+    peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    T = np.loadtxt(folder / "T.txt")
+    moved = src @ T[:3, :3].T + T[:3, 3]
+    true = src @ R.T + t
+    out = {
+        "source_points": source_points,
+        "target_points": target_points,
+        "seconds": seconds,
+        "peak_rss_mb": peak_mb,
+        "rotation_error_deg": rotation_angle_deg(T[:3, :3].T @ R),
+        "translation_error_mm": float(np.linalg.norm(T[:3, 3] - t)),
+        "rms_to_true_position_mm": float(np.sqrt(((moved - true) ** 2).sum(1).mean())),
+        "object_size_mm": float(np.ptp(src, axis=0).max()),
+        "printed": done.stdout,
+    }
+    return out
+
+
+def _crop(x, g, keep=0.75):
+    k = int(round(keep * len(x)))
+    d = ((x - x[g.integers(len(x))]) ** 2).sum(1)
+    return x[np.sort(np.argpartition(d, k - 1)[:k])]
+
+
+def _outliers(x, g, fraction=148 / 2048):
+    lo, hi = x.min(0), x.max(0)
+    extra = g.uniform(lo, hi, (int(round(fraction * len(x))), 3))
+    return g.permutation(np.vstack([x, extra]))
+
+
+def _open3d_pipeline(o3d):
+    """Open3D's global registration (FPFH + RANSAC) then point-to-plane ICP, sizes from the cloud."""
+
+    def run(src, tgt):
+        radius = np.linalg.norm(src - src.mean(0), axis=1).max()
+        voxel = 0.05 * radius  # the tutorial's 5 cm on objects of about a metre
+
+        def prepare(x):
+            pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(x))
+            down = pcd.voxel_down_sample(voxel)
+            down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+            fpfh = o3d.pipelines.registration.compute_fpfh_feature(
+                down, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
+            )
+            return pcd, down, fpfh
+
+        ps, ds, fs = prepare(src)
+        pt, dt, ft = prepare(tgt)
+        reg = o3d.pipelines.registration
+        dist = 1.5 * voxel
+        ransac = reg.registration_ransac_based_on_feature_matching(
+            ds,
+            dt,
+            fs,
+            ft,
+            True,
+            dist,
+            reg.TransformationEstimationPointToPoint(False),
+            3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
+            reg.RANSACConvergenceCriteria(100000, 0.999),
+        )
+        pt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+        fine = reg.registration_icp(
+            ps, pt, 0.4 * voxel, ransac.transformation, reg.TransformationEstimationPointToPlane()
+        )
+        T = np.asarray(fine.transformation)
+        return T[:3, :3], T[:3, 3]
+
+    return run
+
+
+def benchmark(pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool = True) -> dict:
+    model, _ = load_model(checkpoint)
+    methods = {
+        "network": lambda s, t: _reg(register(s, t, model=model, rigid=True, refine="none", iterations=1)),
+        "network + iterations": lambda s, t: _reg(register(s, t, model=model, rigid=True, refine="none")),
+        "register": lambda s, t: _reg(register(s, t, model=model, rigid=True)),
+        "ICP": _icp,
+    }
+    if open3d:
+        try:
+            import open3d as o3d
+
+            o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+            methods["Open3D FPFH+RANSAC+ICP"] = _open3d_pipeline(o3d)
+        except ImportError:
+            print("open3d is not installed: its row is left out")
+    out = {}
+    for cond in conditions:
+        rows = {m: {"rot": [], "trans": [], "sec": [], "poor": []} for m in methods}
+        for i in range(pairs):
+            src, tgt, R, t = make_pair(i, cond)
+            for name, fn in methods.items():
+                if name.startswith("Open3D"):
+                    o3d.utility.random.seed(i)
+                _reg.last_poor = None
+                start = time.perf_counter()
+                with warnings.catch_warnings():
+                    # register's "alignment looks poor" warning is counted below, not printed
+                    warnings.simplefilter("ignore")
+                    R_hat, t_hat = fn(src, tgt)
+                rows[name]["sec"].append(time.perf_counter() - start)
+                rows[name]["poor"].append(_reg.last_poor)
+                rows[name]["rot"].append(rotation_angle_deg(R_hat.T @ R))
+                rows[name]["trans"].append(float(np.linalg.norm(t_hat - t)))
+        out[cond] = {m: _summary(v) for m, v in rows.items()}
+        print(format_condition(cond, out[cond]), flush=True)
+    return out
+
+
+def _reg(result):
+    _reg.last_poor = result.poor
+    return result.R, result.t
+
+
+def _icp(src, tgt):
+    s = torch.from_numpy(src)[None]
+    g = torch.from_numpy(tgt)[None]
+    _, R, t = torch_icp(s, g, max_iterations=50)
+    return R[0].numpy(), t[0].numpy()
+
+
+def _summary(v: dict) -> dict:
+    rot, trans, sec = (np.array(v[k]) for k in ("rot", "trans", "sec"))
+    flagged = [p for p in v["poor"] if p is not None]
+    poor = np.array(flagged, dtype=bool)
+    return {
+        # register's own verdict: pairs it warned about, and how many of the pairs over 5 degrees
+        "flagged_poor": int(poor.sum()) if flagged else None,
+        "bad_flagged": int((poor & (rot >= 5)).sum()) if flagged else None,
+        "bad": int((rot >= 5).sum()),
+        "pairs": len(rot),
+        "rot_median_deg": float(np.median(rot)),
+        "rot_mean_deg": float(rot.mean()),
+        "under_1deg": float((rot < 1).mean()),
+        "under_2deg": float((rot < 2).mean()),
+        "under_5deg": float((rot < 5).mean()),
+        "trans_median": float(np.median(trans)),
+        "seconds_per_pair": float(sec.mean()),
+        "rot_deg": [float(x) for x in rot],
+    }
+
+
+LABEL = {"clean": "clean", "gd": "G.D.", "di": "D.I.", "po": "P.O."}
+
+
+def format_condition(cond: str, rows: dict) -> str:
+    lines = [
+        f"**{LABEL[cond]}**",
+        "",
+        "| method | rot. median (deg) | mean | < 1 deg | < 2 deg | < 5 deg | trans. median | s / pair "
+        "| warned (of them >= 5 deg / all >= 5 deg) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for m, s in rows.items():
+        warned = "" if s["flagged_poor"] is None else f"{s['flagged_poor']} ({s['bad_flagged']} / {s['bad']})"
+        lines.append(
+            f"| {m} | {s['rot_median_deg']:.2f} | {s['rot_mean_deg']:.2f} | {100 * s['under_1deg']:.0f} % | "
+            f"{100 * s['under_2deg']:.0f} % | {100 * s['under_5deg']:.0f} % | {s['trans_median']:.3f} | "
+            f"{s['seconds_per_pair']:.3f} | {warned} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--pairs", type=int, default=100, help="pairs per condition (default 100)")
+    p.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
+    p.add_argument("--conditions", nargs="*", default=list(CONDITIONS), choices=CONDITIONS)
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--no-open3d", action="store_true")
+    p.add_argument(
+        "--big",
+        type=Path,
+        metavar="FOLDER",
+        help="instead: the 1,000,000 / 800,000-point scan pair, files written into FOLDER",
+    )
+    p.add_argument(
+        "--real",
+        type=int,
+        default=0,
+        metavar="POSES",
+        help="instead: POSES random poses of each real mesh (see real_meshes)",
+    )
+    p.add_argument("--out", type=Path, help="folder for benchmark.md and benchmark.json")
+    a = p.parse_args()
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    if a.big:
+        big = big_scan(a.big, a.checkpoint)
+        print(big.pop("printed"))
+        print(json.dumps(big, indent=1))
+        if a.out:
+            a.out.mkdir(parents=True, exist_ok=True)
+            (a.out / "big_scan.json").write_text(json.dumps(big, indent=1))
+        return
+    if a.real:
+        real = real_benchmark(a.real, a.checkpoint)
+        print(format_real(real))
+        if a.out:
+            a.out.mkdir(parents=True, exist_ok=True)
+            (a.out / "real_meshes.json").write_text(json.dumps(real, indent=1))
+            (a.out / "real_meshes.md").write_text(
+                f"`python benchmarks/registration.py --real {a.real} --out {a.out}` "
+                f"(checkpoint {a.checkpoint.name})\n\n" + format_real(real)
+            )
+        return
+    result = benchmark(a.pairs, a.checkpoint, a.conditions, open3d=not a.no_open3d)
+    if a.out:
+        a.out.mkdir(parents=True, exist_ok=True)
+        meta = {
+            "checkpoint": str(a.checkpoint),
+            "pairs": a.pairs,
+            "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
+            f"{torch.get_num_threads()} threads",
+        }
+        (a.out / "benchmark.json").write_text(json.dumps({"meta": meta, "results": result}, indent=1))
+        text = "\n".join(format_condition(c, result[c]) for c in result)
+        (a.out / "benchmark.md").write_text(
+            f"`python benchmarks/registration.py --pairs {a.pairs} --out {a.out}` "
+            f"(checkpoint {a.checkpoint.name}; {meta['machine']})\n\n" + text
+        )
+
+
+if __name__ == "__main__":
+    main()
