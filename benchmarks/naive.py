@@ -1,7 +1,7 @@
 """The same network written the way a straightforward PyTorch port would write it.
 
-This is the baseline of ``python -m metareg bench``: the gain of :mod:`metareg.ops` and
-:mod:`metareg.layers` is the ratio of the two, measured side by side in one run.
+This is the baseline of ``python -m metareg bench``: the gain of :mod:`metareg.core.ops` and
+:mod:`metareg.core.layers` is the ratio of the two, measured side by side in one run.
 
 What "naive" means here, op by op (every choice is one that public FlowNet3D / PointNet++ ports
 make):
@@ -15,7 +15,7 @@ make):
   it, then max-pools; ReLU out of place.
 
 The parameters are the real model's: :func:`make_naive` swaps the classes of an existing
-:class:`metareg.meta.MetaRegistration`'s modules (same ``state_dict``, same theta_2 keys), so the
+:class:`metareg.core.meta.MetaRegistration`'s modules (same ``state_dict``, same theta_2 keys), so the
 comparison is the same network with the same weights, and the two can be checked against each
 other for equal outputs. Only the learner changes; the task encoder and hypernetwork are plain
 MLPs in both.
@@ -26,7 +26,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from metareg.layers import FeaturePropagation, FlowEmbedding, SetConv, SetUpConv, SharedMLP, Theta2
+from metareg.core.layers import FeaturePropagation, FlowEmbedding, SetConv, SetUpConv, SharedMLP, Theta2
 
 __all__ = [
     "farthest_point_sample",

@@ -41,11 +41,11 @@ from pathlib import Path
 
 import torch
 
-from . import ops
-from .config import Config, preset
-from .losses import registration_loss
-from .meta import MetaRegistration
-from .train import make_optimizer
+from .core import ops
+from .core.config import Config, preset
+from .core.losses import registration_loss
+from .core.meta import MetaRegistration
+from .engine.train import make_optimizer
 
 __all__ = [
     "KITTI_LEARNER",
@@ -234,7 +234,7 @@ def time_train_steps(
 
 def _compile_mlps(model) -> None:
     """torch.compile every shared MLP of the learner (the dense part; point ops stay eager)."""
-    from .layers import SharedMLP
+    from .core.layers import SharedMLP
 
     for module in model.learner.modules():
         if isinstance(module, SharedMLP):
@@ -247,7 +247,7 @@ _CATEGORIES = {
     "neighbour_search": ("ball_query", "knn"),
     "grouping": ("group",),
 }
-#: Backward nodes of the gathers (index_select in metareg.ops, gather in the naive port).
+#: Backward nodes of the gathers (index_select in metareg.core.ops, gather in the naive port).
 _GROUP_BACKWARD = ("IndexSelectBackward0", "GatherBackward0")
 
 

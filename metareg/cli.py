@@ -10,7 +10,7 @@ __all__ = ["main", "build_parser"]
 
 
 def _config_from_args(args):
-    from .config import load_config, preset
+    from .core.config import load_config, preset
 
     if getattr(args, "config", None):
         return load_config(args.config)
@@ -18,7 +18,7 @@ def _config_from_args(args):
 
 
 def _describe(args) -> int:
-    from .summary import format_summary, model_summary
+    from .core.summary import format_summary, model_summary
 
     summary = model_summary(_config_from_args(args), batch=args.batch)
     if args.json:
@@ -31,8 +31,8 @@ def _describe(args) -> int:
 def _train(args) -> int:
     import dataclasses
 
-    from .datasets import splits
-    from .train import Trainer
+    from .data.named import splits
+    from .engine.train import Trainer
 
     config = _config_from_args(args)
     if args.steps is not None:
@@ -64,15 +64,15 @@ def _train(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from .checkpoint import load_model
-    from .datasets import splits
-    from .evaluate import evaluate, format_table, model_predictor, write_json
+    from .data.named import splits
+    from .engine.checkpoint import load_model
+    from .engine.evaluate import evaluate, format_table, model_predictor, write_json
     from .reproduce import kitti_config
 
     model, state = load_model(args.checkpoint, args.device)
     config = model.config
     if args.num_points is not None and args.num_points != config.train.num_points:
-        from .meta import MetaRegistration
+        from .core.meta import MetaRegistration
 
         config = kitti_config(config, args.num_points)
         scaled = MetaRegistration(config)
@@ -201,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from .train import keep_freed_memory
+    from .engine.train import keep_freed_memory
 
     keep_freed_memory()  # see its docstring: halves a paper-width training step on a CPU
     try:

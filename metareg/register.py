@@ -227,7 +227,7 @@ def register(
     Returns:
         :class:`RegistrationResult`; a warning when the alignment looks poor.
     """
-    from .ops import three_interpolate
+    from .core.ops import three_interpolate
 
     started = time.perf_counter()
     source = as_cloud(source, "source")
@@ -239,7 +239,7 @@ def register(
     if inlier_threshold is not None and not inlier_threshold > 0:
         raise ValueError(f"inlier_threshold must be positive, got {inlier_threshold}.")
     if model is None:
-        from .checkpoint import load_model
+        from .engine.checkpoint import load_model
 
         model, _ = load_model(resolve_checkpoint(checkpoint), device=device)
     k = int(model.config.train.num_points)

@@ -108,7 +108,7 @@ def _format_matrix(m: np.ndarray) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the ``register`` subcommand; returns the exit status."""
-    from .checkpoint import load_model
+    from .engine.checkpoint import load_model
     from .io import MESH_EXTENSIONS, POINT_EXTENSIONS, read_points, write_points
     from .refine import rotation_angle_deg
 

@@ -157,7 +157,7 @@ def plot_registration(source, target, flow=None, title: str | None = None, up: s
 
 
 def read_log(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """A CSV log written by :class:`metareg.train.Trainer` as column -> float array ({} if absent)."""
+    """A CSV log written by :class:`metareg.engine.train.Trainer` as column -> float array ({} if absent)."""
     path = Path(path)
     if not path.is_file():
         return {}
@@ -209,7 +209,7 @@ def plot_training_curves(run_dirs, labels=None, terms=("flow", "cycle", "recon",
 def plot_vs_paper(rows: dict, paper: dict | None = None, metrics=("epe", "acc_0.05", "acc_0.1"), title=None):
     """Grouped bars: for each metric, our value of every method beside the paper's (hatched).
 
-    rows / paper: method -> {metric: value}, as :func:`metareg.evaluate.evaluate` and
+    rows / paper: method -> {metric: value}, as :func:`metareg.engine.evaluate.evaluate` and
     :data:`metareg.reproduce.PAPER` give them.
     """
     plt = _plt()

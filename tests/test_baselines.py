@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from metareg.baselines import icp, neural_prior
-from metareg.config import config_from_dict
+from metareg.core.baselines import icp, neural_prior
+from metareg.core.config import config_from_dict
+from metareg.core.losses import chamfer_distance, registration_loss
+from metareg.core.meta import MetaRegistration
 from metareg.data import euler_to_matrix
-from metareg.losses import chamfer_distance, registration_loss
-from metareg.meta import MetaRegistration
 
 
 def _rigid(B=2, N=200, seed=0):

@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from metareg import bench
-from metareg.config import preset
-from metareg.meta import MetaRegistration
+from metareg.core.config import preset
+from metareg.core.meta import MetaRegistration
 
 
 @pytest.fixture(autouse=True)
@@ -111,7 +111,7 @@ def test_naive_baseline_has_the_same_gradients_with_padded_balls():
     # copies of one point, so every parameter must get the same gradient. The cloud is spread
     # over 40 m so that most of the tiny preset's balls (radius 3) are padded.
     fast, naive, s, t = _fast_and_naive(scale=10.0)
-    from metareg import ops
+    from metareg.core import ops
 
     c = fast.config.learner
     idx = ops.ball_query(s[:, :64], s, c.radius[0], c.nsample[0])
@@ -133,7 +133,7 @@ def test_keep_freed_memory_stops_refaulting_large_blocks():
     # grow past what earlier tests left fragmented.
     import resource
 
-    from metareg.train import keep_freed_memory
+    from metareg.engine.train import keep_freed_memory
 
     assert keep_freed_memory()
     pages = 64 * 2**20 // resource.getpagesize()

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from metareg.cli import main
-from metareg.config import PRESETS, config_from_dict, load_config, preset, save_config
+from metareg.core.config import PRESETS, config_from_dict, load_config, preset, save_config
 
 
 @pytest.mark.parametrize("name", list(PRESETS))

@@ -9,10 +9,10 @@ import dataclasses
 import pytest
 import torch
 
-from metareg import ops
-from metareg.config import preset
-from metareg.losses import registration_loss
-from metareg.meta import MetaRegistration
+from metareg.core import ops
+from metareg.core.config import preset
+from metareg.core.losses import registration_loss
+from metareg.core.meta import MetaRegistration
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device visible")
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
+from metareg.core.metrics import rotation_error_deg
 from metareg.data.posed import FRAME_RADIUS, PosedPairs, register_frame
-from metareg.metrics import rotation_error_deg
 
 
 def _clouds(n=6, points=400, seed=0):

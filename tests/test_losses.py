@@ -5,15 +5,15 @@ import dataclasses
 import pytest
 import torch
 
-from metareg.config import preset
-from metareg.losses import (
+from metareg.core.config import preset
+from metareg.core.losses import (
     chamfer_distance,
     flow_loss,
     frozen_batchnorm_statistics,
     kl_divergence,
     registration_loss,
 )
-from metareg.meta import MetaRegistration
+from metareg.core.meta import MetaRegistration
 
 
 def chamfer_brute(a, b):

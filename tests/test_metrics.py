@@ -1,4 +1,4 @@
-"""Tests for metareg.metrics: hand-computed flow metrics, aggregation and rigid-transform recovery."""
+"""Tests for metareg.core.metrics: hand-computed flow metrics, aggregation and rigid-transform recovery."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from metareg.metrics import (
+from metareg.core.metrics import (
     FLOW_METRIC_KEYS,
     MetricAccumulator,
     euler_angles_xyz,

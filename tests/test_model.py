@@ -6,12 +6,12 @@ import math
 import pytest
 import torch
 
-from metareg import ops
-from metareg.config import LearnerConfig, MetaConfig, preset
-from metareg.layers import MetaLinear, SetConv, SharedMLP, reuse_neighbourhoods
-from metareg.learner import RegistrationLearner
-from metareg.meta import HyperNetwork, MetaRegistration, TaskEncoder
-from metareg.metrics import flow_metrics
+from metareg.core import ops
+from metareg.core.config import LearnerConfig, MetaConfig, preset
+from metareg.core.layers import MetaLinear, SetConv, SharedMLP, reuse_neighbourhoods
+from metareg.core.learner import RegistrationLearner
+from metareg.core.meta import HyperNetwork, MetaRegistration, TaskEncoder
+from metareg.core.metrics import flow_metrics
 
 
 def _tiny(**meta):
@@ -240,7 +240,7 @@ def test_task_encoder_samples_while_training_and_uses_the_mean_in_eval():
 
 # ---------------------------------------------------------------- gradients and training
 def test_gradients_reach_theta_1_and_both_meta_learner_networks():
-    from metareg.losses import registration_loss
+    from metareg.core.losses import registration_loss
 
     torch.manual_seed(0)
     cfg = preset("tiny")
@@ -284,7 +284,7 @@ def test_tiny_model_overfits_one_rigid_pair():
     model = MetaRegistration(dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, cycle_weight=0.0)))
     s, t, gt = _rigid_pair(128, seed=3)
     s, t, gt = s.expand(2, -1, -1), t.expand(2, -1, -1), gt.expand(2, -1, -1)
-    from metareg.losses import registration_loss
+    from metareg.core.losses import registration_loss
 
     opt = torch.optim.Adam(model.parameters(), 3e-3)
     model.eval()

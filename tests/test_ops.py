@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from metareg import ops
+from metareg.core import ops
 
 
 def _cloud(B, N, seed, scale=1.0, dtype=torch.float32):

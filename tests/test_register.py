@@ -11,11 +11,11 @@ import torch
 from torch import nn
 
 import metareg.register as reg
-from metareg.checkpoint import save_checkpoint
 from metareg.cli import main as cli_main
-from metareg.config import preset
+from metareg.core.config import preset
+from metareg.core.meta import MetaRegistration
+from metareg.engine.checkpoint import save_checkpoint
 from metareg.io import read_points, write_points
-from metareg.meta import MetaRegistration
 from metareg.refine import rotation_angle_deg
 from metareg.register import normalisation, register, resolve_checkpoint
 from metareg.register_cli import EXIT_POOR, add_parser, run

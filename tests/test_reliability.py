@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from metareg.checkpoint import load_checkpoint, load_model, save_checkpoint
-from metareg.config import preset
+from metareg.core.config import preset
+from metareg.core.meta import MetaRegistration
 from metareg.data import RigidPairs
-from metareg.evaluate import evaluate
-from metareg.meta import MetaRegistration
+from metareg.engine.checkpoint import load_checkpoint, load_model, save_checkpoint
+from metareg.engine.evaluate import evaluate
 
 
 @pytest.fixture(scope="module")
@@ -105,8 +105,8 @@ def test_nothing_downloads_at_import():
         "import socket\n"
         "def refuse(*a, **k):\n    raise SystemExit('network used at import')\n"
         "socket.socket.connect = refuse\nsocket.create_connection = refuse\n"
-        "import metareg, metareg.cli, metareg.data, metareg.train, metareg.evaluate, metareg.reproduce\n"
-        "import metareg.register, metareg.io, metareg.baselines, metareg.datasets\n"
+        "import metareg, metareg.cli, metareg.data, metareg.engine.train, metareg.engine.evaluate\n"
+        "import metareg.reproduce, metareg.register, metareg.io, metareg.core.baselines, metareg.data.named\n"
         "metareg.cli.build_parser()\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

@@ -4,7 +4,7 @@ import json
 
 import torch
 
-from metareg.checkpoint import load_checkpoint
+from metareg.engine.checkpoint import load_checkpoint
 from metareg.reproduce import reproduce
 
 

@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 import torch
 
-from metareg.batching import StepBatches, eval_loader, step_loader
-from metareg.checkpoint import load_checkpoint, load_model
-from metareg.config import preset
+from metareg.core.config import preset
 from metareg.data import RigidPairs
-from metareg.evaluate import evaluate, model_predictor
-from metareg.train import NonFiniteLossError, Trainer
+from metareg.engine.batching import StepBatches, eval_loader, step_loader
+from metareg.engine.checkpoint import load_checkpoint, load_model
+from metareg.engine.evaluate import evaluate, model_predictor
+from metareg.engine.train import NonFiniteLossError, Trainer
 
 
 def _clouds(n=12, points=160, seed=0):
@@ -157,7 +157,7 @@ def test_distributed_training_on_two_gloo_processes_keeps_ranks_identical(tmp_pa
             sys.path.insert(0, {os.path.dirname(__file__)!r})
             from test_train import _clouds, _config
             from metareg.data import RigidPairs
-            from metareg.train import Trainer
+            from metareg.engine.train import Trainer
             data = RigidPairs(_clouds(), train=True)
             t = Trainer(_config(3), data, {str(tmp_path / "run")!r}, progress=False)
             t.fit()

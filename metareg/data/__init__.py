@@ -3,6 +3,9 @@
 Clouds are (N, 3) float32 tensors; a batch is (B, N, 3). Every pair item is a dict:
 source (N, 3), target (M, 3), flow (N, 3) float32, mask (N,) bool, and where they exist
 source_color (N, 3) / target_color (M, 3), rotation (3, 3), translation (3,) float32, label () int64.
+
+The named sets the commands take (``splits("synthshapes40")``, ``ensure_embedded``) are in
+:mod:`metareg.data.named`.
 """
 
 from .modelnet import (

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from .config import Config, config_from_dict
+from ..core.config import Config, config_from_dict
 
 __all__ = [
     "FORMAT",
@@ -84,7 +84,7 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
 
 def model_from_checkpoint(state: dict, path: str | Path = "checkpoint"):
     """Build the model a loaded checkpoint describes and load its weights."""
-    from .meta import MetaRegistration
+    from ..core.meta import MetaRegistration
 
     try:
         config = config_from_dict(state["config"])

@@ -67,7 +67,7 @@ class RegistrationLearner(nn.Module):
 
     Args:
         config: widths, centres, radii and neighbour counts (:class:`LearnerConfig`).
-        chunk_bytes: distance-memory budget of every neighbour search (see :mod:`metareg.ops`).
+        chunk_bytes: distance-memory budget of every neighbour search (see :mod:`metareg.core.ops`).
     """
 
     def __init__(self, config: LearnerConfig | None = None, chunk_bytes: int | None = None):

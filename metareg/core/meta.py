@@ -158,7 +158,7 @@ class MetaRegistration(nn.Module):
 
     With ``config.meta.enabled`` False it is exactly the paper's F3D baseline: the same learner
     and no theta_2. ``config.learner.architecture`` swaps the learner for FlowNet3D's EM or LM
-    ablation (:mod:`metareg.baselines`), so that every learned system trains the same way.
+    ablation (:mod:`metareg.core.baselines`), so that every learned system trains the same way.
     """
 
     def __init__(self, config: Config | None = None):

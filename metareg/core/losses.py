@@ -40,7 +40,7 @@ def chamfer_distance(
         CD(a, b) = red_{x in a} min_{y in b} |x - y|^2 + red_{y in b} min_{x in a} |x - y|^2
 
     where red is the mean (default) or the sum (the paper's formula) over points. Differentiable
-    in both clouds; memory-bounded through :func:`metareg.ops.nearest_neighbor`.
+    in both clouds; memory-bounded through :func:`metareg.core.ops.nearest_neighbor`.
 
     Args:
         a: (B, N, 3); b: (B, M, 3).
@@ -135,7 +135,7 @@ def registration_loss(
     is needed (unsupervised mode).
 
     Args:
-        model: a :class:`metareg.meta.MetaRegistration`.
+        model: a :class:`metareg.core.meta.MetaRegistration`.
         source (B, N, 3), target (B, M, 3), flow_gt (B, N, 3) or None, mask (B, N) bool or None.
         weights: loss weights; the model's configuration by default.
     Returns:

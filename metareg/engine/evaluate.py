@@ -1,6 +1,6 @@
 """Evaluation: the paper's metrics (and HPLFlowNet's) over a dataset, for a model or a baseline.
 
-A *predictor* maps a batch dict (see :mod:`metareg.batching`) to a (B, N, 3) flow. Models and
+A *predictor* maps a batch dict (see :mod:`metareg.engine.batching`) to a (B, N, 3) flow. Models and
 baselines both become predictors, so every row of every table goes through the same code:
 
     summary = evaluate(model_predictor(model), test_set, config)
@@ -18,10 +18,10 @@ from pathlib import Path
 
 import torch
 
+from ..core.config import Config
+from ..core.losses import chamfer_distance
+from ..core.metrics import MetricAccumulator, flow_metrics, rigid_metrics
 from .batching import eval_loader
-from .config import Config
-from .losses import chamfer_distance
-from .metrics import MetricAccumulator, flow_metrics, rigid_metrics
 
 __all__ = ["evaluate", "model_predictor", "format_table", "write_json", "TABLE_KEYS"]
 
@@ -42,7 +42,7 @@ TABLE_KEYS = [
 
 
 def model_predictor(model) -> Predictor:
-    """A predictor from a :class:`metareg.meta.MetaRegistration` (put in eval mode)."""
+    """A predictor from a :class:`metareg.core.meta.MetaRegistration` (put in eval mode)."""
     model.eval()
 
     from .train import batch_features

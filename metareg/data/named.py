@@ -72,15 +72,15 @@ def ensure_embedded(
     n_train, n_test = sizes or EMBEDDED_SIZES[name]
     print(f"generating the embedded {name} dataset into {folder} (once) ...", flush=True)
     if name == "synthshapes40":
-        from .data import generate_synthshapes40
+        from . import generate_synthshapes40
 
         generate_synthshapes40(folder, n_train=n_train, n_test=n_test)
     elif name == "flyingshapes3d":
-        from .data import generate_flyingshapes3d
+        from . import generate_flyingshapes3d
 
         generate_flyingshapes3d(folder, n_train=n_train, n_test=n_test)
     else:
-        from .data import generate_kittilike
+        from . import generate_kittilike
 
         generate_kittilike(folder, n_train=n_train, n_test=n_test)
     marker.write_text(f"{n_train} {n_test}\n")
@@ -115,15 +115,15 @@ def splits(
     kind = DATASETS[name][0] if name in DATASETS else None
     folder = ensure_embedded(name, root, sizes)
     if kind == "modelnet":
-        from .data import modelnet40_pairs
+        from . import modelnet40_pairs
 
         train, test = modelnet40_pairs(folder, setting="unseen", noise=None, seed=seed)
         if noise:
             _, test = modelnet40_pairs(folder, setting="unseen", noise=noise, seed=seed)
         return (*_hold_out(train), test)
     if kind == "posed":
-        from .data import SEEN_LABELS, UNSEEN_LABELS, ModelNet40H5
-        from .data.posed import PosedPairs
+        from . import SEEN_LABELS, UNSEEN_LABELS, ModelNet40H5
+        from .posed import PosedPairs
 
         train = PosedPairs(ModelNet40H5(folder, "train", categories=SEEN_LABELS), train=True, seed=seed)
         test_clouds = ModelNet40H5(folder, "test", categories=UNSEEN_LABELS)
@@ -132,12 +132,12 @@ def splits(
     if noise:
         raise ValueError(f"--noise applies to ModelNet-style pairs, not to {name}.")
     if kind == "flyingthings":
-        from .data import FlyingThings3DNpz
+        from . import FlyingThings3DNpz
 
         train = FlyingThings3DNpz(folder, "train", num_points=num_points, seed=seed)
         test = FlyingThings3DNpz(folder, "test", num_points=num_points, seed=seed)
         return (*_hold_out(train), test)
-    from .data import KITTISceneFlowNpz
+    from . import KITTISceneFlowNpz
 
     test_dir = folder / "test" if (folder / "test").is_dir() else folder
     return None, None, KITTISceneFlowNpz(test_dir, num_points=num_points, seed=seed)

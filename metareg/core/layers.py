@@ -8,7 +8,7 @@ holds theta_1 (out, in); its forward takes an optional theta_2 of shape (B, out,
 
 ``theta_2`` travels through every forward as a dict from layer key (``"sa1.0"``, ``"fe.2"``,
 ``"su2.mlp2.0"``, ...) to a (B, out, in) tensor; a layer whose key is missing uses theta_1 alone.
-Keys are assigned by :meth:`metareg.learner.RegistrationLearner` from module names.
+Keys are assigned by :meth:`metareg.core.learner.RegistrationLearner` from module names.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Every other system in the paper's tables, plus a training-free reference.
 
-Learned baselines (trained by the same :class:`metareg.train.Trainer`, chosen by
+Learned baselines (trained by the same :class:`metareg.engine.train.Trainer`, chosen by
 ``learner.architecture``; the F3D baseline is the learner itself with ``meta.enabled: false``):
 
 * ``EarlyMixture`` (FlowNet3D EM, Table 4): both clouds in one set, a one-hot feature telling
@@ -168,7 +168,7 @@ def icp(
 
 
 def icp_predictor(max_iterations: int = 50, tolerance: float = 1e-5):
-    """ICP as a predictor for :func:`metareg.evaluate.evaluate`."""
+    """ICP as a predictor for :func:`metareg.engine.evaluate.evaluate`."""
     return lambda batch: icp(batch["source"], batch["target"], max_iterations, tolerance)[0]
 
 

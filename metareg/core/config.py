@@ -45,7 +45,7 @@ class LearnerConfig:
     """FlowNet3D (the registration learner g). Defaults: the paper's table (FACTS.md §1)."""
 
     # 'flownet3d': the learner; 'early_mixture' / 'late_mixture': FlowNet3D's EM and LM
-    # ablations (Table 4, see metareg.baselines), built from the same widths, never meta-learned.
+    # ablations (Table 4, see metareg.core.baselines), built from the same widths, never meta-learned.
     architecture: str = "flownet3d"
     npoint: tuple[int, ...] = (1024, 256, 64, 16)  # centres of set conv 1..4
     radius: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)  # ball radii of set conv 1..4
@@ -101,7 +101,7 @@ class MetaConfig:
     hyper_widths: tuple[int, ...] = (128, 2048, 2048)  # hidden FCs of f2, then FC -> w
     # 'full': the literal paper, one FC from the last hidden layer to all w weights.
     # 'factorized': that FC constrained to rank `rank` (w x H = (w x rank)(rank x H)), see
-    # metareg.meta.HyperNetwork. The default, since 'full' needs ~2.2e9 parameters at paper width.
+    # metareg.core.meta.HyperNetwork. The default, since 'full' needs ~2.2e9 parameters at paper width.
     mode: str = "factorized"
     rank: int = 64
     # Which learner layers get a theta_2: fnmatch patterns over layer keys (see `describe`).
@@ -166,7 +166,7 @@ class Config:
     meta: MetaConfig = field(default_factory=MetaConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
-    chunk_bytes: int = 256 * 2**20  # distance memory of one neighbour search (metareg.ops)
+    chunk_bytes: int = 256 * 2**20  # distance memory of one neighbour search (metareg.core.ops)
 
     def validate(self) -> Config:
         self.learner.validate()

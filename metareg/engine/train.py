@@ -30,12 +30,12 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from ..core.config import Config, save_config
+from ..core.losses import registration_loss
+from ..core.meta import MetaRegistration
+from ..core.metrics import flow_metrics
 from .batching import step_loader
 from .checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
-from .config import Config, save_config
-from .losses import registration_loss
-from .meta import MetaRegistration
-from .metrics import flow_metrics
 
 __all__ = ["Trainer", "TrainingStep", "NonFiniteLossError", "make_optimizer", "keep_freed_memory"]
 
