@@ -6,7 +6,9 @@ sees exactly the batches an uninterrupted run sees from step k on, whatever the 
 DataLoader workers, and each rank of a distributed run takes its own disjoint positions.
 
 Items are dicts of tensors (see :mod:`metareg.data`): source (N, 3), target (M, 3), flow (N, 3),
-mask (N,) and optionally source_color, target_color, rotation, translation, label.
+mask (N,) and optionally source_color, target_color, rotation, translation, label; the
+per-point features a model takes from a batch (:func:`batch_features`) are read here for both
+training and evaluation.
 """
 
 from __future__ import annotations
@@ -18,7 +20,17 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-__all__ = ["fit_point_count", "SeededItems", "StepBatches", "collate_pairs", "step_loader", "eval_loader"]
+from ..core.config import Config
+
+__all__ = [
+    "fit_point_count",
+    "SeededItems",
+    "StepBatches",
+    "collate_pairs",
+    "batch_features",
+    "step_loader",
+    "eval_loader",
+]
 
 _SOURCE_KEYS = ("source", "flow", "mask", "source_color")
 _TARGET_KEYS = ("target", "target_color")
@@ -138,6 +150,20 @@ def collate_pairs(items: list[dict]) -> dict:
             )
         out[k] = torch.stack(values)
     return out
+
+
+def batch_features(batch: dict, config: Config):
+    """The per-point features a model built with ``learner.in_features`` takes from a batch:
+    the colours when it takes 3 channels, nothing when it takes coordinates only (colour in the
+    data is then ignored, e.g. FlyingThings3D for a model that must also run on KITTI)."""
+    if config.learner.in_features == 0:
+        return None, None
+    if "source_color" not in batch:
+        raise ValueError(
+            f"The model takes {config.learner.in_features} feature channels per point, "
+            f"but the data has no colours."
+        )
+    return batch["source_color"], batch["target_color"]
 
 
 def step_loader(

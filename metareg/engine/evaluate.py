@@ -21,7 +21,7 @@ import torch
 from ..core.config import Config
 from ..core.losses import chamfer_distance
 from ..core.metrics import MetricAccumulator, flow_metrics, rigid_metrics
-from .batching import eval_loader
+from .batching import batch_features, eval_loader
 
 __all__ = ["evaluate", "model_predictor", "format_table", "write_json", "TABLE_KEYS"]
 
@@ -44,8 +44,6 @@ TABLE_KEYS = [
 def model_predictor(model) -> Predictor:
     """A predictor from a :class:`metareg.core.meta.MetaRegistration` (put in eval mode)."""
     model.eval()
-
-    from .train import batch_features
 
     def predict(batch: dict) -> torch.Tensor:
         source_features, target_features = batch_features(batch, model.config)

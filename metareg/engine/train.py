@@ -34,7 +34,7 @@ from ..core.config import Config, save_config
 from ..core.losses import registration_loss
 from ..core.meta import MetaRegistration
 from ..core.metrics import flow_metrics
-from .batching import step_loader
+from .batching import batch_features, step_loader
 from .checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
 
 __all__ = ["Trainer", "TrainingStep", "NonFiniteLossError", "make_optimizer", "keep_freed_memory"]
@@ -63,20 +63,6 @@ class TrainingStep(nn.Module):
             source_features=source_features,
             target_features=target_features,
         )
-
-
-def batch_features(batch: dict, config: Config):
-    """The per-point features a model built with ``learner.in_features`` takes from a batch:
-    the colours when it takes 3 channels, nothing when it takes coordinates only (colour in the
-    data is then ignored, e.g. FlyingThings3D for a model that must also run on KITTI)."""
-    if config.learner.in_features == 0:
-        return None, None
-    if "source_color" not in batch:
-        raise ValueError(
-            f"The model takes {config.learner.in_features} feature channels per point, "
-            f"but the data has no colours."
-        )
-    return batch["source_color"], batch["target_color"]
 
 
 def make_optimizer(model: nn.Module, lr: float) -> torch.optim.Adam:
