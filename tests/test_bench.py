@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from metareg import bench
+from metareg.bench.benchmark import _load_naive
 from metareg.core.config import preset
 from metareg.core.meta import MetaRegistration
 
@@ -94,7 +95,7 @@ def _fast_and_naive(scale: float):
     cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, enabled=False))
     torch.manual_seed(0)
     fast = MetaRegistration(cfg).double().train()
-    naive = bench._load_naive().make_naive(copy.deepcopy(fast))
+    naive = _load_naive().make_naive(copy.deepcopy(fast))
     s, t, _ = bench.synthetic_pair(2, 128, torch.device("cpu"))
     return fast, naive, scale * s.double(), scale * t.double()
 

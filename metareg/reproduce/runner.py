@@ -31,10 +31,10 @@ from pathlib import Path
 
 import torch
 
-from .core.config import Config, config_from_dict, preset
-from .data.named import splits
-from .engine.checkpoint import load_checkpoint, model_from_checkpoint
-from .engine.evaluate import evaluate, format_table, model_predictor, write_json
+from ..core.config import Config, config_from_dict, preset
+from ..data.named import splits
+from ..engine.checkpoint import load_checkpoint, model_from_checkpoint
+from ..engine.evaluate import evaluate, format_table, model_predictor, write_json
 
 __all__ = ["PAPER", "TABLES", "ReproductionPreset", "REPRO_PRESETS", "reproduce"]
 
@@ -180,7 +180,7 @@ class Reproduction:
     # -------------------------------------------------------------- training
     def model(self, run: str, dataset: str, config: Config):
         """A trained model for ``run``: reused, resumed or trained from scratch."""
-        from .engine.train import Trainer
+        from ..engine.train import Trainer
 
         out = self.runs / dataset / run
         ckpt = out / "checkpoint.pt"
@@ -323,7 +323,7 @@ class Reproduction:
 
 def _train_in_process(name, paths, run, dataset, config, threads) -> dict:
     """Worker of :meth:`Reproduction.models`: train one run, return its bookkeeping."""
-    from .engine.train import keep_freed_memory
+    from ..engine.train import keep_freed_memory
 
     keep_freed_memory()
     torch.set_num_threads(threads)
@@ -393,7 +393,7 @@ def _scene_models(r: Reproduction):
 
 
 def _table4(r: Reproduction, started):
-    from .core.baselines import icp_predictor, neural_prior_predictor
+    from ..core.baselines import icp_predictor, neural_prior_predictor
 
     ds, models = _scene_models(r)
     cfg = models["F3D"][0]
@@ -423,13 +423,13 @@ def kitti_config(config: Config, num_points: int) -> Config:
 
 
 def _table5(r: Reproduction, started):
-    from .core.meta import MetaRegistration
+    from ..core.meta import MetaRegistration
 
     ds_train, models = _scene_models(r)
     ds = r.p.lidar
     n = r.p.kitti_points
     rows = {}
-    from .core.baselines import icp_predictor
+    from ..core.baselines import icp_predictor
 
     rows["ICP"] = r.evaluate(icp_predictor(), ds, kitti_config(models["F3D"][0], n), num_points=n, batch=1)
     for name in ("F3D", "ours"):

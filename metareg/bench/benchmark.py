@@ -41,11 +41,11 @@ from pathlib import Path
 
 import torch
 
-from .core import ops
-from .core.config import Config, preset
-from .core.losses import registration_loss
-from .core.meta import MetaRegistration
-from .engine.train import make_optimizer
+from ..core import ops
+from ..core.config import Config, preset
+from ..core.losses import registration_loss
+from ..core.meta import MetaRegistration
+from ..engine.train import make_optimizer
 
 __all__ = [
     "KITTI_LEARNER",
@@ -96,7 +96,7 @@ def _load_naive():
     its layers look its ops up in that one module, which is where the profiler labels go."""
     if "metareg_naive_baseline" in sys.modules:
         return sys.modules["metareg_naive_baseline"]
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "naive.py"
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "naive.py"
     if not path.is_file():
         raise FileNotFoundError(f"The naive baseline {path} is missing (it lives in the repository only).")
     spec = importlib.util.spec_from_file_location("metareg_naive_baseline", path)
@@ -234,7 +234,7 @@ def time_train_steps(
 
 def _compile_mlps(model) -> None:
     """torch.compile every shared MLP of the learner (the dense part; point ops stay eager)."""
-    from .core.layers import SharedMLP
+    from ..core.layers import SharedMLP
 
     for module in model.learner.modules():
         if isinstance(module, SharedMLP):
@@ -369,7 +369,7 @@ def kitti_inference(
         "nsample": list(nsample) if nsample else None,
     }
     code = (
-        "import json, sys; from metareg.bench import _kitti_child; "
+        "import json, sys; from metareg.bench.benchmark import _kitti_child; "
         "print('RESULT' + json.dumps(_kitti_child(json.loads(sys.argv[1]))))"
     )
     proc = subprocess.run(

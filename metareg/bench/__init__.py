@@ -1,0 +1,43 @@
+"""Speed and memory benchmark (``python -m metareg bench``); see :mod:`metareg.bench.benchmark`."""
+
+from .benchmark import (
+    KITTI_LEARNER,
+    KITTI_POINTS,
+    VARIANTS,
+    add_parser,
+    build_model,
+    count_flops,
+    describe_device,
+    format_report,
+    kitti_config,
+    kitti_inference,
+    machine_floor,
+    matmul_rate,
+    run,
+    run_benchmark,
+    step_shares,
+    synthetic_pair,
+    time_inference,
+    time_train_steps,
+)
+
+__all__ = [
+    "KITTI_LEARNER",
+    "KITTI_POINTS",
+    "VARIANTS",
+    "add_parser",
+    "build_model",
+    "count_flops",
+    "describe_device",
+    "format_report",
+    "kitti_config",
+    "kitti_inference",
+    "machine_floor",
+    "matmul_rate",
+    "run",
+    "run_benchmark",
+    "step_shares",
+    "synthetic_pair",
+    "time_inference",
+    "time_train_steps",
+]
