@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from metareg import bench
-from metareg.bench.benchmark import _load_naive
+from metareg.bench.workload import _load_naive
 from metareg.core.config import preset
 from metareg.core.meta import MetaRegistration
 
