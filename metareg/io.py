@@ -15,7 +15,8 @@ Who reads what:
     trimesh  .ply (ASCII, binary little- and big-endian; with faces it is a mesh), meshes .off
              (ModelNet's "OFF490 518 0" too), .obj, .stl (ASCII and binary), .glb / .gltf; a file
              with vertices and no faces is a point cloud. Meshes are sampled uniformly by area with a
-             seeded generator (``sample_surface``).
+             seeded generator (``sample_surface``). The vertex and face counts an OFF header declares
+             are compared with the lines that follow (trimesh reads what is there).
     pypcd4   .pcd, DATA ascii, binary and binary_compressed; fields x y z, optional rgb / rgba
              (packed 0x00RRGGBB) and normal_x/y/z.
     laspy    .las and .laz (with lazrs, the LAZ backend): scaled coordinates, optional 16-bit RGB.
@@ -36,6 +37,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import re
 import struct
 import sys
 from pathlib import Path
@@ -391,6 +393,34 @@ def _read_trimesh(path: Path) -> dict:
     return out
 
 
+def _read_off(path: Path) -> dict:
+    # trimesh reads the lines that are there: a file cut off inside its face list (or inside its
+    # last face) loses those faces without a word. Compare what follows the header with its counts.
+    from trimesh.util import comment_strip, decode_text
+
+    text = comment_strip(decode_text(path.read_bytes())).strip()
+    parts = re.split("(COFF|OFF)", text, maxsplit=1)  # as trimesh splits it ("OFF490 518 0" too)
+    lines = [line.split() for line in parts[-1].splitlines() if line.strip()]
+    try:
+        n_verts, n_faces = (int(c) for c in lines[0][:2])
+    except (IndexError, ValueError):
+        n_verts = n_faces = -1
+    if len(parts) != 3 or n_verts < 0 or n_faces < 0:
+        return _read_trimesh(path)  # no counts to compare with: trimesh says what is wrong
+    verts = lines[1 : 1 + n_verts]
+    faces = lines[1 + n_verts : 1 + n_verts + n_faces]
+    # A file cut inside a line leaves that line short: a vertex of fewer than 3 values, or a face
+    # of fewer indices than its first number says.
+    if verts and len(verts[-1]) < 3:
+        verts = verts[:-1]
+    if faces and not (faces[-1][0].isdigit() and len(faces[-1]) > int(faces[-1][0])):
+        faces = faces[:-1]
+    for what, read, declared in (("vertices", len(verts), n_verts), ("faces", len(faces), n_faces)):
+        if read < declared:
+            raise _Unreadable(f"it holds {read} of the {declared} {what} its header declares")
+    return _read_trimesh(path)
+
+
 def _write_ply(path: Path, points: np.ndarray, rgb: np.ndarray | None, binary: bool) -> None:
     # Written here rather than by trimesh's exporter, which stores every vertex as float32 and so would
     # round float64 clouds (georeferenced scans lose centimetres).
@@ -645,7 +675,8 @@ _READERS = {
     ".npy": (_read_npy, "numpy"),
     ".npz": (_read_npz, "numpy"),
     **{e: (_read_text, "numpy") for e in TEXT_EXTENSIONS},
-    **{e: (_read_trimesh, "trimesh") for e in MESH_EXTENSIONS},
+    ".off": (_read_off, "trimesh"),
+    **{e: (_read_trimesh, "trimesh") for e in MESH_EXTENSIONS if e != ".off"},
 }
 
 

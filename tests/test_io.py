@@ -430,6 +430,32 @@ def test_read_mesh_keeps_the_file_vertices(tmp_path):
         read_mesh(tmp_path / "c.xyz")
 
 
+def test_off_cut_off_in_its_face_list_is_refused(tmp_path):
+    # trimesh reads the face lines there are and does not compare them with the header's counts;
+    # a download or a copy cut short must not become a mesh with faces missing.
+    from metareg.data import read_off
+
+    v, quads = _cube()
+    off = "OFF8 6 0\n" + "".join(" ".join(map(str, p)) + "\n" for p in v)  # ModelNet's first line
+    lines = ["4 " + " ".join(map(str, q)) + "\n" for q in quads]
+    faces = "".join(lines)
+    cut = {
+        "lines.off": (off + "".join(lines[:3]), "holds 3 of the 6 faces"),  # after a whole line
+        "inside.off": (off + faces[:-4], "holds 5 of the 6 faces"),  # inside the last face
+        "vertices.off": (off[:-8], "holds 7 of the 8 vertices"),  # inside the vertex list
+    }
+    for name, (text, reason) in cut.items():
+        (tmp_path / name).write_text(text)
+        for read in (read_mesh, read_points, read_off):
+            with pytest.raises(ValueError) as err:
+                read(tmp_path / name)
+            message = str(err.value)
+            assert str(tmp_path / name) in message and f"{reason} its header declares" in message, message
+            assert message.count("\n") == 0 and message.endswith("."), message
+    (tmp_path / "whole.off").write_text(off + faces)  # the uncut file still reads
+    assert read_mesh(tmp_path / "whole.off")[1].shape == (12, 3)
+
+
 # --------------------------------------------------------------------------------------------------
 # Garbage in each library's format: one sentence naming the file
 # --------------------------------------------------------------------------------------------------
@@ -506,7 +532,7 @@ def _library_bad_files(tmp):
         "nan.ply": "1 points with NaN",
         "empty.ply": "holds no points",
         "index.ply": "face indices outside its 3 vertices",
-        "cut.off": "trimesh cannot parse it as OFF",
+        "cut.off": "holds 3 of the 4 vertices its header declares",
         "index.off": "trimesh cannot parse it as OFF",
         "word.obj": "trimesh cannot parse it as OBJ",
         "nan.obj": "1 vertices with NaN",

@@ -152,7 +152,8 @@ def read_off(path) -> tuple[np.ndarray, np.ndarray]:
 
     That is trimesh's OFF reader (polygons become triangle fans). It also reads ModelNet's quirk, the
     counts straight after the keyword on the first line ("OFF490 518 0"): it splits the text at "OFF"
-    before reading the counts. Errors are one sentence naming the file.
+    before reading the counts. A file that holds fewer vertices or faces than those counts (cut short)
+    is refused. Errors are one sentence naming the file.
     """
     return read_mesh(path)
 
