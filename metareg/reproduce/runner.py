@@ -1,0 +1,242 @@
+"""The runner of one ``reproduce`` invocation: its trainings, evaluations and results.
+
+:class:`Reproduction` builds the configurations of a preset, trains the runs a table needs (or
+reuses or resumes them; missing runs train side by side in a pool of processes), evaluates them
+and writes ``results/<preset>/<table>.md`` and ``.json`` (:meth:`Reproduction.write`).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import multiprocessing
+import os
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+from ..core.config import Config, config_from_dict, preset
+from ..data.named import splits
+from ..engine.checkpoint import load_checkpoint, model_from_checkpoint
+from ..engine.evaluate import evaluate, format_table, write_json
+from .paper import PAPER
+from .presets import REPRO_PRESETS
+
+
+def _logged_seconds(path: Path) -> float | None:
+    """Wall-clock seconds of a run's training as its train.csv logged them (None if unknown)."""
+    if not path.exists():
+        return None
+    import csv
+
+    rows = list(csv.DictReader(path.open()))
+    return round(float(rows[-1]["seconds"]), 1) if rows else None
+
+
+class Reproduction:
+    """Shared state of one ``reproduce`` invocation."""
+
+    def __init__(
+        self, name, data_root="data", runs="runs", results="results", device="cpu", progress=True, jobs=None
+    ):
+        if name not in REPRO_PRESETS:
+            raise ValueError(
+                f"Unknown reproduction preset '{name}'; expected one of {', '.join(REPRO_PRESETS)}."
+            )
+        self.name, self.p = name, REPRO_PRESETS[name]
+        self.data_root, self.runs, self.results = Path(data_root), Path(runs) / name, Path(results) / name
+        self.device, self.progress = device, progress
+        # Trainings run side by side in `jobs` processes (CPU only): on two cores two one-thread
+        # trainings finish sooner than the same two one after the other on two threads.
+        if jobs is None:
+            jobs = (os.cpu_count() or 1) if torch.device(device).type == "cpu" else 1
+        if jobs < 1:
+            raise ValueError(f"jobs must be at least 1, got {jobs}.")
+        if jobs > 1 and torch.device(device).type != "cpu":
+            raise ValueError("Parallel trainings (jobs > 1) are for CPU; on a GPU use jobs = 1.")
+        self.jobs = jobs
+        self.paths = {"data_root": str(data_root), "runs": str(runs), "results": str(results)}
+        self.trained: dict[str, dict] = {}
+
+    # -------------------------------------------------------------- configuration
+    def config(
+        self, meta: bool = True, latent_dim: int | None = None, architecture: str = "flownet3d"
+    ) -> Config:
+        base = preset(self.p.model)
+        train = dataclasses.replace(
+            base.train,
+            steps=self.p.steps,
+            lr_decay_steps=self.p.lr_decay_steps,
+            batch_size=self.p.batch_size or base.train.batch_size,
+        )
+        m = dataclasses.replace(base.meta, enabled=meta, latent_dim=latent_dim or base.meta.latent_dim)
+        learner = dataclasses.replace(base.learner, architecture=architecture)
+        return dataclasses.replace(base, train=train, meta=m, learner=learner).validate()
+
+    def _sizes(self, dataset):
+        return None if self.p.sizes is None else self.p.sizes.get(dataset)
+
+    def data(self, dataset: str, config: Config, noise=None, num_points=None):
+        return splits(
+            dataset,
+            self.data_root,
+            noise=noise,
+            num_points=num_points or config.train.num_points,
+            sizes=self._sizes(dataset),
+        )
+
+    # -------------------------------------------------------------- training
+    def model(self, run: str, dataset: str, config: Config):
+        """A trained model for ``run``: reused, resumed or trained from scratch."""
+        from ..engine.train import Trainer
+
+        out = self.runs / dataset / run
+        ckpt = out / "checkpoint.pt"
+        resume = False
+        if ckpt.exists():
+            state = load_checkpoint(ckpt)
+            same = config_from_dict(state["config"]) == config
+            if same and state["step"] >= config.train.steps:
+                if f"{dataset}/{run}" not in self.trained:  # else models() trained it just now
+                    print(f"[{run}] reusing {ckpt} ({state['step']} steps)", flush=True)
+                    self.trained[f"{dataset}/{run}"] = {
+                        "steps": state["step"],
+                        "checkpoint": str(ckpt),
+                        "reused": True,
+                        "train_seconds": _logged_seconds(out / "train.csv"),
+                    }
+                return model_from_checkpoint(state, ckpt).to(self.device).eval()
+            if same:
+                resume = True
+            else:
+                raise ValueError(
+                    f"{ckpt} was trained with another configuration; move it away or pass another "
+                    f"--runs folder."
+                )
+        train, val, _ = self.data(dataset, config)
+        print(f"[{run}] training on {dataset} for {config.train.steps} steps -> {out}", flush=True)
+        t0 = time.perf_counter()
+        trainer = Trainer(
+            config,
+            train,
+            out,
+            val_set=val,
+            val_every=max(1, config.train.steps // 4),
+            ckpt_every=max(1, config.train.steps // 10),
+            device=self.device,
+            resume=resume,
+            progress=self.progress,
+            val_limit=self.p.eval_limit or 200,
+        )
+        last = trainer.fit()
+        self.trained[f"{dataset}/{run}"] = {
+            "steps": trainer.step,
+            "train_seconds": round(time.perf_counter() - t0, 1),
+            "checkpoint": str(ckpt),
+            "final_train_row": {k: v for k, v in last.items() if k != "val"},
+            "final_val": last.get("val"),
+        }
+        return trainer.model.eval()
+
+    def _finished(self, run: str, dataset: str, config: Config) -> bool:
+        ckpt = self.runs / dataset / run / "checkpoint.pt"
+        if not ckpt.exists():
+            return False
+        state = load_checkpoint(ckpt)
+        return config_from_dict(state["config"]) == config and state["step"] >= config.train.steps
+
+    def models(self, specs: list[tuple[str, str, Config]]) -> list:
+        """Trained models for (run, dataset, config) specs; the missing ones are trained in up to
+        ``jobs`` processes at once, each with its share of the intra-op threads."""
+        # Only parallel training needs to know beforehand which runs are missing; with one job,
+        # model() finds out itself and each checkpoint is read once.
+        todo = [spec for spec in specs if not self._finished(*spec)] if self.jobs > 1 else []
+        jobs = min(self.jobs, len(todo))
+        if jobs > 1:
+            for _, dataset, config in todo:  # generate data once, before the workers start
+                self.data(dataset, config)
+            threads = max(1, torch.get_num_threads() // jobs)
+            names = ", ".join(run for run, _, _ in todo)
+            print(f"training {names} in {jobs} processes, {threads} thread(s) each", flush=True)
+            ctx = multiprocessing.get_context("spawn")
+            with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
+                futures = [
+                    pool.submit(
+                        _train_in_process, self.name, self.paths, run, dataset, config.to_dict(), threads
+                    )
+                    for run, dataset, config in todo
+                ]
+                for future in futures:
+                    self.trained.update(future.result())
+        return [self.model(*spec) for spec in specs]
+
+    # -------------------------------------------------------------- evaluation
+    def evaluate(
+        self, predictor, dataset: str, config: Config, noise=None, num_points=None, batch=None, limit=None
+    ):
+        _, _, test = self.data(dataset, config, noise=noise, num_points=num_points)
+        return evaluate(
+            predictor,
+            test,
+            config,
+            batch_size=batch or config.train.batch_size,
+            device=self.device,
+            limit=limit or self.p.eval_limit,
+            num_points=num_points,
+            progress=self.progress,
+        )
+
+    def write(self, table: str, rows: dict, notes: list[str], started: float) -> dict:
+        paper = PAPER.get(table, {})
+        md = [
+            f"# {table} — reproduction preset `{self.name}`",
+            "",
+            format_table(rows, paper),
+            "",
+            "Rows marked (paper) are the paper's numbers; the others were measured by "
+            f"`python -m metareg reproduce {table} --preset {self.name}`.",
+            "",
+            "## Settings",
+            "",
+            *[f"- {n}" for n in notes],
+            f"- model preset `{self.p.model}`, {self.p.steps} training steps, lr decay x0.7 every "
+            f"{self.p.lr_decay_steps} steps",
+            f"- compute: {self.device} ({platform.processor() or platform.machine()}, "
+            f"{torch.get_num_threads()} threads, trainings in up to {self.jobs} processes), "
+            f"torch {torch.__version__}, "
+            f"{time.perf_counter() - started:.0f} s for this table in this invocation",
+            *[
+                f"- run `{name}`: {info['steps']} steps"
+                + (f", {info['train_seconds']:.0f} s of training" if info.get("train_seconds") else "")
+                + (" (trained earlier, reused)" if info.get("reused") else "")
+                for name, info in self.trained.items()
+            ],
+        ]
+        out = {
+            "table": table,
+            "preset": self.name,
+            "ours": rows,
+            "paper": paper,
+            "notes": notes,
+            "runs": self.trained,
+            "device": str(self.device),
+            "torch": torch.__version__,
+        }
+        self.results.mkdir(parents=True, exist_ok=True)
+        (self.results / f"{table}.md").write_text("\n".join(md) + "\n")
+        write_json(self.results / f"{table}.json", out)
+        print("\n".join(md), flush=True)
+        return out
+
+
+def _train_in_process(name, paths, run, dataset, config, threads) -> dict:
+    """Worker of :meth:`Reproduction.models`: train one run, return its bookkeeping."""
+    from ..engine.train import keep_freed_memory
+
+    keep_freed_memory()
+    torch.set_num_threads(threads)
+    r = Reproduction(name, **paths, progress=False, jobs=1)
+    r.model(run, dataset, config_from_dict(config))
+    return r.trained
