@@ -24,10 +24,10 @@ from dataclasses import replace
 import torch
 from torch.profiler import ProfilerActivity, profile, record_function
 
-from metareg.config import preset
-from metareg.losses import registration_loss
-from metareg.meta import MetaRegistration
-from metareg.train import keep_freed_memory, make_optimizer
+from metareg.core.config import preset
+from metareg.core.losses import registration_loss
+from metareg.core.meta import MetaRegistration
+from metareg.engine.train import keep_freed_memory, make_optimizer
 
 LAYERS = ("sa1", "sa2", "fe", "sa3", "sa4", "su1", "su2", "su3", "fp", "head")
 

@@ -15,7 +15,7 @@ Methods, all on the same pairs:
   refine='none', iterations=1)``);
 - ``network + iterations``: the same iterated to convergence (at most 8);
 - ``register``: the default, iterations then the point-to-plane polish from three starts;
-- ``ICP``: the project's point-to-point ICP from the identity (:func:`metareg.baselines.icp`,
+- ``ICP``: the project's point-to-point ICP from the identity (:func:`metareg.core.baselines.icp`,
   50 iterations), what the paper's tables use;
 - ``Open3D``: FPFH features + RANSAC + point-to-plane ICP (Open3D's global registration
   pipeline with its tutorial's settings scaled to the cloud size), when ``open3d`` is installed.
@@ -36,10 +36,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from metareg.baselines import icp as torch_icp
-from metareg.checkpoint import load_model
+from metareg.core.baselines import icp as torch_icp
 from metareg.data.modelnet import euler_to_matrix
 from metareg.data.synthshapes import make_mesh
+from metareg.engine.checkpoint import load_model
 from metareg.refine import rotation_angle_deg
 from metareg.register import DEFAULT_CHECKPOINT, register
 

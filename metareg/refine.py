@@ -2,7 +2,7 @@
 
 Everything here works on numpy float64 arrays of one pair, (N, 3) points, in any units, and
 uses scipy's k-d tree for nearest neighbours (exact, fast on millions of points, no distance
-matrix). The batched torch ICP of :mod:`metareg.baselines` is the paper's baseline for the
+matrix). The batched torch ICP of :mod:`metareg.core.baselines` is the paper's baseline for the
 tables; this module is the tool's.
 
     R, t, w = robust_kabsch(points, points + flow)           # flow -> rigid motion

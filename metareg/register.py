@@ -210,7 +210,7 @@ def register(
     Args:
         source: (N, 3) array (numpy, tensor or nested lists), any units and position.
         target: (M, 3) array; M may differ from N.
-        model: a :class:`metareg.meta.MetaRegistration`; if None it is loaded from ``checkpoint``
+        model: a :class:`metareg.core.meta.MetaRegistration`; if None it is loaded from ``checkpoint``
             (or the shipped default, see :func:`resolve_checkpoint`) onto ``device``.
         rigid: fit a rigid motion by iterating the network (see the module docstring).
         refine: rigid mode: 'icp' (point-to-plane polish, the default) or 'none'.

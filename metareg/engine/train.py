@@ -10,7 +10,7 @@ installed.
 
 Resuming is exact: the checkpoint holds the model, the optimiser, the scheduler, the step and
 torch's random state, and every batch is a function of (seed, step) (see
-:mod:`metareg.batching`), so on CPU an interrupted run ends with bit-identical parameters to an
+:mod:`metareg.engine.batching`), so on CPU an interrupted run ends with bit-identical parameters to an
 uninterrupted one.
 
 Distributed training: run the same command under ``torchrun --nproc_per_node K``; each rank

@@ -5,4 +5,4 @@
 #   python -m metareg train --config metareg/pretrained/tool_synthshapes.yaml \
 #       --dataset synthshapes40_posed --out runs/tool --val-every 500 --val-limit 200
 preset: cpu
-train: {steps: 8000, lr_decay_steps: 1000, lr_decay: 0.7}
+train: {steps: 6000, lr_decay_steps: 750, lr_decay: 0.7}
