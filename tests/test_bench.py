@@ -145,3 +145,15 @@ def test_keep_freed_memory_stops_refaulting_large_blocks():
         torch.ones(16 * 2**20)  # 64 MB, written, freed
     faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
     assert faults < 2 * pages, f"{faults} page faults for 5 reuses of a {pages}-page block"
+
+
+def test_cpu_preset_floor_ratio_is_its_step_over_its_flops_at_the_best_rate():
+    r = bench.run_benchmark(
+        "tiny", reps=1, naive=False, kitti=False, throughput_preset="cpu", log=lambda *_: None
+    )
+    assert set(r["cpu_train_floor_ratio"]) == {"f3d", "meta"}
+    floor = r["throughput"]["flops"]["f3d"] / (r["matmul_gflops_best"] * 1e9)
+    assert r["cpu_train_floor_ratio"]["f3d"] == pytest.approx(r["throughput"]["step_s"]["f3d"] / floor)
+    assert "cpu_train_floor_ratio" not in bench.run_benchmark(
+        "tiny", reps=1, naive=False, kitti=False, throughput_preset="tiny", log=lambda *_: None
+    )

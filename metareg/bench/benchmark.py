@@ -151,5 +151,12 @@ def run_benchmark(
             "batch": c.train.batch_size,
             "pairs_per_s": {v: c.train.batch_size / tp[v]["median"] for v in tp},
             "step_s": {v: tp[v]["median"] for v in tp},
+            "flops": {v: tp[v]["flops"] for v in tp},
         }
+        if throughput_preset == "cpu":
+            # The preset that trains on CPUs (quick, long, the tool model), against the same floor
+            # as the main steps: its FLOPs at the best matmul rate of this run.
+            result["cpu_train_floor_ratio"] = {
+                v: tp[v]["median"] / (tp[v]["flops"] / (best * 1e9)) for v in tp
+            }
     return result

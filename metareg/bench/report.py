@@ -64,4 +64,9 @@ def format_report(r: dict) -> str:
             f"training throughput at '{tp['preset']}' (batch {tp['batch']}): "
             + ", ".join(f"{v} {x:.1f} pairs/s" for v, x in tp["pairs_per_s"].items())
         )
+    if "cpu_train_floor_ratio" in r:
+        lines.append(
+            "cpu-preset training step x its FLOP floor: "
+            + ", ".join(f"{v} {x:.2f}" for v, x in r["cpu_train_floor_ratio"].items())
+        )
     return "\n".join(lines)
