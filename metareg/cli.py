@@ -116,6 +116,8 @@ def _reproduce(args) -> int:
         device=args.device,
         progress=not args.no_progress,
         jobs=args.jobs,
+        retrain=args.retrain,
+        ship=args.ship,
     )
     return 0
 
@@ -177,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
         "reproduce", help="train, evaluate and write results/<table>.md for a table of the paper"
     )
     p.add_argument("table", choices=["table1", "table2", "table3", "table4", "table5", "all"])
-    p.add_argument("--preset", default="quick", choices=["quick", "paper", "tiny"])
+    p.add_argument("--preset", default="quick", choices=["quick", "long", "paper", "tiny"])
     p.add_argument("--data-root", default="data")
     p.add_argument("--runs", default="runs", help="where trained models are kept and reused")
     p.add_argument("--results", default="results")
@@ -188,6 +190,16 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         help="trainings run side by side on CPU (default: the number of CPU cores; 1 on a GPU)",
+    )
+    p.add_argument(
+        "--retrain",
+        action="store_true",
+        help="train runs that the preset ships pretrained instead of reusing the shipped weights",
+    )
+    p.add_argument(
+        "--ship",
+        action="store_true",
+        help="copy the table's seed-0 runs (weights only, configuration, logs) into metareg/pretrained",
     )
     p.set_defaults(func=_reproduce)
 

@@ -36,3 +36,44 @@ def test_parallel_trainings_match_sequential(tmp_path, monkeypatch):
         assert info["steps"] == 6 and info["train_seconds"] > 0 and not info.get("reused")
     again = reproduce("table2", "tiny", runs=tmp_path / "par", results=tmp_path / "rp", jobs=2, **paths)
     assert all(info["reused"] for info in again["table2"]["runs"].values())
+
+
+def test_seeds_verdict_shipping_and_reuse_of_shipped_models(tmp_path, monkeypatch):
+    import dataclasses
+
+    import pytest
+
+    from metareg.reproduce import REPRO_PRESETS
+
+    shipped = tmp_path / "shipped"
+    tiny = dataclasses.replace(REPRO_PRESETS["tiny"], seeds=2, shipped=str(shipped))
+    monkeypatch.setitem(REPRO_PRESETS, "tinyseeds", tiny)
+    common = {"data_root": tmp_path / "data", "progress": False, "jobs": 1, "results": tmp_path / "res"}
+    first = reproduce("table2", "tinyseeds", runs=tmp_path / "runs", ship=True, **common)["table2"]
+    rows = first["ours"]
+    assert {"F3D", "ours", "F3D (seed 0)", "F3D (seed 1)", "ours (seed 0)", "ours (seed 1)"} <= set(rows)
+    assert rows["F3D"]["epe"] == pytest.approx(
+        (rows["F3D (seed 0)"]["epe"] + rows["F3D (seed 1)"]["epe"]) / 2
+    )
+    assert rows["F3D (seed 0)"]["epe"] != rows["F3D (seed 1)"]["epe"]  # the seed is really different
+    assert any(n.startswith("verdict: mean EPE F3D - ours") for n in first["notes"])
+    # Seed 0 is shipped: weights only, with its configuration and logs; seed 1 is not.
+    folder = shipped / "synthshapes40"
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == sorted(
+        f"{r}{ext}" for r in ("f3d", "meta_v16") for ext in (".pt", ".yaml", ".train.csv", ".val.csv")
+    )
+    state = load_checkpoint(folder / "f3d.pt")
+    assert "optimizer" not in state and state["step"] == 6 and state["extra"]["train_seconds"] > 0
+    # A fresh runs folder reuses the shipped runs and trains only what is not shipped ...
+    again = reproduce("table2", "tinyseeds", runs=tmp_path / "runs2", **common)["table2"]["runs"]
+    assert (
+        again["synthshapes40/f3d"]["reused"] == "shipped"
+        and again["synthshapes40/meta_v16"]["reused"] == "shipped"
+    )
+    assert not again["synthshapes40/f3d_seed1"].get("reused")
+    # ... and with retrain, the shipped ones too.
+    third = reproduce("table2", "tinyseeds", runs=tmp_path / "runs3", retrain=True, **common)["table2"][
+        "runs"
+    ]
+    assert not any(info.get("reused") for info in third.values())

@@ -22,10 +22,40 @@ class ReproductionPreset:
     eval_limit: int | None = None  # pairs per evaluation (None: the whole test split)
     nsfp_iterations: int = 300
     batch_size: int | None = None
+    seeds: int = 1  # Table 2 trains every model with seeds 0 .. seeds - 1; the other tables use seed 0
+    # Configuration overrides (YAML-style, as in a --config file) of the rigid-shape models and of the
+    # scene-flow models, on top of the model preset.
+    shape_config: dict | None = None
+    scene_config: dict | None = None
+    lr_decay: float = 0.7
+    # Folder under metareg/pretrained whose weights are reused (unless --retrain) for runs that are
+    # not in the runs folder; `reproduce --ship` writes them there.
+    shipped: str | None = None
 
+
+#: The `long` preset's scene-flow models see FlyingShapes3D at the paper's 2048 points per frame: at
+#: 512 the point spacing (0.47 m) equals the median flow (0.45 m), so the flow is below what a
+#: frame-2 sampling resolves (results/study/README.md). Set-conv centres x2 and the paper's radii.
+LONG_SCENES = {
+    "learner": {"npoint": [512, 128, 32, 8], "radius": [0.5, 1.0, 2.0, 4.0]},
+    "train": {"num_points": 2048},
+}
 
 REPRO_PRESETS = {
     "quick": ReproductionPreset("cpu", 600, 200, "synthshapes40", "flyingshapes3d", "kittilike", 8192),
+    # What two CPU cores train in about three hours per model, two models side by side (one thread each).
+    "long": ReproductionPreset(
+        "cpu",
+        9000,
+        1500,
+        "synthshapes40",
+        "flyingshapes3d",
+        "kittilike",
+        8192,
+        seeds=3,
+        scene_config=LONG_SCENES,
+        shipped="long",
+    ),
     "paper": ReproductionPreset(
         "paper", 100_000, 20_000, "modelnet40", "flyingthings3d", "kitti", 16384, nsfp_iterations=1000
     ),

@@ -17,12 +17,15 @@ from pathlib import Path
 
 import torch
 
-from ..core.config import Config, config_from_dict, preset
+from ..core.config import Config, config_from_dict
 from ..data.named import splits
 from ..engine.checkpoint import load_checkpoint, model_from_checkpoint
 from ..engine.evaluate import evaluate, format_table, write_json
 from .paper import PAPER
 from .presets import REPRO_PRESETS
+
+#: Where shipped weights live: metareg/pretrained/<preset's shipped>/<dataset>/<run>.pt.
+PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 
 
 def _logged_seconds(path: Path) -> float | None:
@@ -39,7 +42,16 @@ class Reproduction:
     """Shared state of one ``reproduce`` invocation."""
 
     def __init__(
-        self, name, data_root="data", runs="runs", results="results", device="cpu", progress=True, jobs=None
+        self,
+        name,
+        data_root="data",
+        runs="runs",
+        results="results",
+        device="cpu",
+        progress=True,
+        jobs=None,
+        retrain=False,
+        ship=False,
     ):
         if name not in REPRO_PRESETS:
             raise ValueError(
@@ -59,17 +71,32 @@ class Reproduction:
         self.jobs = jobs
         self.paths = {"data_root": str(data_root), "runs": str(runs), "results": str(results)}
         self.trained: dict[str, dict] = {}
+        # Shipped weights (metareg/pretrained/<shipped>/) stand in for runs not in the runs folder,
+        # unless retrain: then every such run trains from scratch.
+        self.retrain = retrain
+        self.ship_trained = ship  # copy a table's main runs into the shipped folder (reproduce --ship)
+        self.shipped = None if self.p.shipped is None else PRETRAINED / self.p.shipped
 
     # -------------------------------------------------------------- configuration
     def config(
-        self, meta: bool = True, latent_dim: int | None = None, architecture: str = "flownet3d"
+        self,
+        meta: bool = True,
+        latent_dim: int | None = None,
+        architecture: str = "flownet3d",
+        task: str = "shapes",
+        seed: int = 0,
     ) -> Config:
-        base = preset(self.p.model)
+        """The configuration of one run: the model preset, the preset's overrides for ``task``
+        ('shapes' or 'scenes'), its schedule, and the given meta-learner, architecture and seed."""
+        overrides = self.p.shape_config if task == "shapes" else self.p.scene_config
+        base = config_from_dict({"preset": self.p.model, **(overrides or {})})
         train = dataclasses.replace(
             base.train,
             steps=self.p.steps,
             lr_decay_steps=self.p.lr_decay_steps,
+            lr_decay=self.p.lr_decay,
             batch_size=self.p.batch_size or base.train.batch_size,
+            seed=seed,
         )
         m = dataclasses.replace(base.meta, enabled=meta, latent_dim=latent_dim or base.meta.latent_dim)
         learner = dataclasses.replace(base.learner, architecture=architecture)
@@ -88,13 +115,38 @@ class Reproduction:
         )
 
     # -------------------------------------------------------------- training
+    def shipped_model(self, run: str, dataset: str, config: Config) -> Path | None:
+        """The shipped weights standing in for ``run``, if there are any with this configuration."""
+        if self.shipped is None or self.retrain:
+            return None
+        path = self.shipped / dataset / f"{run}.pt"
+        if not path.is_file():
+            return None
+        if config_from_dict(load_checkpoint(path)["config"]) != config:
+            print(f"[{run}] the shipped {path} has another configuration: not used", flush=True)
+            return None
+        return path
+
     def model(self, run: str, dataset: str, config: Config):
-        """A trained model for ``run``: reused, resumed or trained from scratch."""
+        """A trained model for ``run``: reused (from the runs folder, else the shipped weights),
+        resumed or trained from scratch."""
         from ..engine.train import Trainer
 
         out = self.runs / dataset / run
         ckpt = out / "checkpoint.pt"
         resume = False
+        shipped = None if ckpt.exists() else self.shipped_model(run, dataset, config)
+        if shipped is not None:
+            state = load_checkpoint(shipped)
+            if f"{dataset}/{run}" not in self.trained:
+                print(f"[{run}] reusing the shipped model {shipped} ({state['step']} steps)", flush=True)
+                self.trained[f"{dataset}/{run}"] = {
+                    "steps": state["step"],
+                    "checkpoint": str(shipped),
+                    "reused": "shipped",
+                    "train_seconds": state.get("extra", {}).get("train_seconds"),
+                }
+            return model_from_checkpoint(state, shipped).to(self.device).eval()
         if ckpt.exists():
             state = load_checkpoint(ckpt)
             same = config_from_dict(state["config"]) == config
@@ -123,7 +175,8 @@ class Reproduction:
             train,
             out,
             val_set=val,
-            val_every=max(1, config.train.steps // 4),
+            # a long run is validated more often, for its learning curve
+            val_every=max(1, config.train.steps // (12 if config.train.steps >= 3000 else 4)),
             ckpt_every=max(1, config.train.steps // 10),
             device=self.device,
             resume=resume,
@@ -143,7 +196,7 @@ class Reproduction:
     def _finished(self, run: str, dataset: str, config: Config) -> bool:
         ckpt = self.runs / dataset / run / "checkpoint.pt"
         if not ckpt.exists():
-            return False
+            return self.shipped_model(run, dataset, config) is not None
         state = load_checkpoint(ckpt)
         return config_from_dict(state["config"]) == config and state["step"] >= config.train.steps
 
@@ -164,13 +217,51 @@ class Reproduction:
             with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
                 futures = [
                     pool.submit(
-                        _train_in_process, self.name, self.paths, run, dataset, config.to_dict(), threads
+                        _train_in_process,
+                        self.name,
+                        self.paths,
+                        run,
+                        dataset,
+                        config.to_dict(),
+                        threads,
+                        self.retrain,
                     )
                     for run, dataset, config in todo
                 ]
                 for future in futures:
                     self.trained.update(future.result())
         return [self.model(*spec) for spec in specs]
+
+    def ship_runs(self, specs) -> None:
+        """With ``ship``, :meth:`ship` every (run, dataset, config) of ``specs``."""
+        if self.ship_trained:
+            for run, dataset, _ in specs:
+                self.ship(run, dataset)
+
+    def ship(self, run: str, dataset: str) -> Path | None:
+        """Copy a finished run of the runs folder into the shipped folder: the weights alone (no
+        optimiser state), the resolved configuration and the training and validation logs, as
+        ``<shipped>/<dataset>/<run>.pt / .yaml / .train.csv / .val.csv``. Returns the .pt path,
+        or None when the run was itself the shipped model."""
+        import shutil
+
+        from ..engine.checkpoint import export_model
+
+        if self.shipped is None:
+            raise ValueError(f"The reproduction preset '{self.name}' ships no models.")
+        src = self.runs / dataset / run
+        if not (src / "checkpoint.pt").exists():
+            return None
+        dst = self.shipped / dataset
+        dst.mkdir(parents=True, exist_ok=True)
+        seconds = _logged_seconds(src / "train.csv")
+        out = export_model(src / "checkpoint.pt", dst / f"{run}.pt", extra={"train_seconds": seconds})
+        shutil.copyfile(src / "config.yaml", dst / f"{run}.yaml")
+        for log in ("train.csv", "val.csv"):
+            if (src / log).exists():
+                shutil.copyfile(src / log, dst / f"{run}.{log}")
+        print(f"[{run}] shipped as {out}", flush=True)
+        return out
 
     # -------------------------------------------------------------- evaluation
     def evaluate(
@@ -201,8 +292,8 @@ class Reproduction:
             "## Settings",
             "",
             *[f"- {n}" for n in notes],
-            f"- model preset `{self.p.model}`, {self.p.steps} training steps, lr decay x0.7 every "
-            f"{self.p.lr_decay_steps} steps",
+            f"- model preset `{self.p.model}`, {self.p.steps} training steps, lr decay x{self.p.lr_decay} "
+            f"every {self.p.lr_decay_steps} steps",
             f"- compute: {self.device} ({platform.processor() or platform.machine()}, "
             f"{torch.get_num_threads()} threads, trainings in up to {self.jobs} processes), "
             f"torch {torch.__version__}, "
@@ -210,7 +301,13 @@ class Reproduction:
             *[
                 f"- run `{name}`: {info['steps']} steps"
                 + (f", {info['train_seconds']:.0f} s of training" if info.get("train_seconds") else "")
-                + (" (trained earlier, reused)" if info.get("reused") else "")
+                + (
+                    " (the shipped model, reused)"
+                    if info.get("reused") == "shipped"
+                    else " (trained earlier, reused)"
+                    if info.get("reused")
+                    else ""
+                )
                 for name, info in self.trained.items()
             ],
         ]
@@ -231,12 +328,12 @@ class Reproduction:
         return out
 
 
-def _train_in_process(name, paths, run, dataset, config, threads) -> dict:
+def _train_in_process(name, paths, run, dataset, config, threads, retrain) -> dict:
     """Worker of :meth:`Reproduction.models`: train one run, return its bookkeeping."""
     from ..engine.train import keep_freed_memory
 
     keep_freed_memory()
     torch.set_num_threads(threads)
-    r = Reproduction(name, **paths, progress=False, jobs=1)
+    r = Reproduction(name, **paths, progress=False, jobs=1, retrain=retrain)
     r.model(run, dataset, config_from_dict(config))
     return r.trained

@@ -20,26 +20,80 @@ def _table1(r: Reproduction, started):
     return r.write("table1", rows, notes, started)
 
 
-def _table2_models(r: Reproduction):
+def _seed_run(name: str, seed: int) -> str:
+    return name if seed == 0 else f"{name}_seed{seed}"
+
+
+def _table2_models(r: Reproduction, seeds: int = 1):
+    """Per seed, (F3D config, model) and (ours config, model); seed 0's ours is Table 1's v = 128 run."""
     ds = r.p.shapes
-    f3d_cfg, meta_cfg = r.config(meta=False), r.config(meta=True)
-    meta_run = f"meta_v{meta_cfg.meta.latent_dim}"  # shared with Table 1's run of the same v
-    f3d, meta = r.models([("f3d", ds, f3d_cfg), (meta_run, ds, meta_cfg)])
-    return ds, (f3d_cfg, f3d), (meta_cfg, meta)
+    specs = []
+    for seed in range(seeds):
+        f3d_cfg, meta_cfg = r.config(meta=False, seed=seed), r.config(meta=True, seed=seed)
+        meta_run = f"meta_v{meta_cfg.meta.latent_dim}"  # shared with Table 1's run of the same v
+        specs += [(_seed_run("f3d", seed), ds, f3d_cfg), (_seed_run(meta_run, seed), ds, meta_cfg)]
+    models = r.models(specs)
+    pairs = [((specs[i][2], models[i]), (specs[i + 1][2], models[i + 1])) for i in range(0, len(specs), 2)]
+    return ds, specs, pairs
+
+
+def _mean_rows(per_seed: list[dict]) -> dict:
+    keys = [k for k, v in per_seed[0].items() if isinstance(v, (int, float))]
+    return {k: sum(r[k] for r in per_seed) / len(per_seed) for k in keys}
+
+
+def _spread_notes(epe: dict[str, list[float]]) -> list[str]:
+    """Seed-to-seed spread of the EPE of each model and the verdict on the paper's claim."""
+    import statistics
+
+    notes = []
+    for name, values in epe.items():
+        sd = statistics.stdev(values) if len(values) > 1 else float("nan")
+        notes.append(
+            f"{name}: EPE over {len(values)} seeds {', '.join(f'{v:.4f}' for v in values)}; mean "
+            f"{statistics.mean(values):.4f}, standard deviation {sd:.4f}, "
+            f"range {max(values) - min(values):.4f}"
+        )
+    gap = statistics.mean(epe["F3D"]) - statistics.mean(epe["ours"])
+    spread = max(max(v) - min(v) for v in epe.values())
+    separated = max(epe["ours"]) < min(epe["F3D"])
+    verdict = (
+        "ours beats F3D by more than the seed-to-seed spread (every seed of ours below every seed of F3D)"
+        if gap > spread and separated
+        else "the difference is not larger than the seed-to-seed spread: this run does not support the claim"
+        if gap > 0
+        else "ours is not better than F3D here"
+    )
+    notes.append(
+        f"verdict: mean EPE F3D - ours = {gap:.4f} against a largest seed-to-seed range of "
+        f"{spread:.4f}; {verdict}"
+    )
+    return notes
 
 
 def _table2(r: Reproduction, started):
-    ds, (fc, f3d), (mc, meta) = _table2_models(r)
-    rows = {
-        "F3D": r.evaluate(model_predictor(f3d), ds, fc),
-        "ours": r.evaluate(model_predictor(meta), ds, mc),
-    }
+    ds, specs, pairs = _table2_models(r, r.p.seeds)
+    per_seed = {"F3D": [], "ours": []}
+    for (fc, f3d), (mc, meta) in pairs:
+        per_seed["F3D"].append(r.evaluate(model_predictor(f3d), ds, fc))
+        per_seed["ours"].append(r.evaluate(model_predictor(meta), ds, mc))
     notes = [f"data: {ds}, trained on labels 0-19 (train split), tested on labels 20-39 (test split)"]
+    if len(pairs) == 1:
+        rows = {name: values[0] for name, values in per_seed.items()}
+    else:
+        rows = {name: _mean_rows(values) for name, values in per_seed.items()}
+        for name, values in per_seed.items():
+            rows.update({f"{name} (seed {s})": v for s, v in enumerate(values)})
+        notes.append(
+            f"rows F3D and ours: the mean over seeds 0-{len(pairs) - 1}; one row per seed below them"
+        )
+        notes += _spread_notes({name: [v["epe"] for v in values] for name, values in per_seed.items()})
+    r.ship_runs(specs[:2])
     return r.write("table2", rows, notes, started)
 
 
 def _table3(r: Reproduction, started):
-    ds, (fc, f3d), (mc, meta) = _table2_models(r)
+    ds, _, [((fc, f3d), (mc, meta))] = _table2_models(r)
     rows = {}
     for noise, label in NOISE_LABEL.items():
         rows[f"F3D + {label}"] = r.evaluate(model_predictor(f3d), ds, fc, noise=noise)
@@ -47,7 +101,7 @@ def _table3(r: Reproduction, started):
     notes = [
         f"data: {ds} unseen categories 20-39 with noise on source and target: G.D. Gaussian std 0.05, "
         "D.I. 1536 nearest points of a random point kept, P.O. 148 uniform outliers in [-10, 10]^3",
-        "models: the Table 2 models, no retraining",
+        "models: the Table 2 models (seed 0), no retraining",
         "clouds larger than the model's input size are randomly sub-sampled to it (seeded per pair)",
     ]
     return r.write("table3", rows, notes, started)
@@ -56,10 +110,10 @@ def _table3(r: Reproduction, started):
 def _scene_models(r: Reproduction):
     ds = r.p.scenes
     configs = {
-        "FlowNet3D EM": r.config(meta=False, architecture="early_mixture"),
-        "FlowNet3D LM": r.config(meta=False, architecture="late_mixture"),
-        "F3D": r.config(meta=False),
-        "ours": r.config(meta=True),
+        "FlowNet3D EM": r.config(meta=False, architecture="early_mixture", task="scenes"),
+        "FlowNet3D LM": r.config(meta=False, architecture="late_mixture", task="scenes"),
+        "F3D": r.config(meta=False, task="scenes"),
+        "ours": r.config(meta=True, task="scenes"),
     }
     runs = {
         "FlowNet3D EM": "em",
@@ -67,7 +121,9 @@ def _scene_models(r: Reproduction):
         "F3D": "f3d",
         "ours": f"meta_v{configs['ours'].meta.latent_dim}",
     }
-    models = r.models([(runs[name], ds, cfg) for name, cfg in configs.items()])
+    specs = [(runs[name], ds, cfg) for name, cfg in configs.items()]
+    models = r.models(specs)
+    r.ship_runs(specs)
     return ds, {name: (cfg, model) for (name, cfg), model in zip(configs.items(), models)}
 
 
