@@ -32,6 +32,15 @@ VARIANTS: dict[str, tuple[dict, list[str], str]] = {
     "base": ({}, ["--f3d"], "cpu preset, F3D, batch 16, lr 1e-3 constant"),
     "meta": ({}, [], "the same with the meta-learner (ours)"),
     "fe_k64": ({"learner": {"fe_nsample": 64}}, ["--f3d"], "flow embedding sees all 64 target centres"),
+    # The flow embedding's resolution: target centres at set conv 2 are an independent farthest
+    # point sampling, 64 of them ~2.5 apart on a radius-10 object, so a matched centre is off by
+    # up to half that unless the network interpolates. 256 centres there (the paper has 256 of
+    # 2048 points), with a kNN of 64 (a quarter of them, as the paper's 64 of 256).
+    "fe256": (
+        {"learner": {"npoint": [256, 256, 64, 16], "fe_nsample": 64}},
+        ["--f3d"],
+        "256 centres at set conv 2 (all of set conv 1's), flow-embedding kNN 64",
+    ),
     "lr_decay": (
         {"train": {"lr_decay": 0.7, "lr_decay_steps": 300}},
         ["--f3d"],

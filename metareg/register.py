@@ -278,7 +278,6 @@ def register(
     was_training = model.training
     model.eval()  # deterministic VAE codes (its mean), batch norm with running statistics
     try:
-        predict = _Predictor(model, {})
         if not rigid:
             flow_n = _flow_mode(
                 model,
@@ -295,8 +294,7 @@ def register(
             fields: dict = {}
         else:
             flow_n, fields = _rigid_mode(
-                predict,
-                model,
+                _Predictor(model, {}),
                 src_n,
                 tgt_n,
                 k,
@@ -318,7 +316,9 @@ def register(
     flow = flow_n / scale
     warped = source + flow
     measured = np.random.default_rng([seed, 1])
-    tgt_eval = _subset(target, max(max_points, 10 * max_points), measured)
+    # A target subset ten times the measured source points: denser than the source, so that
+    # subsampling it adds little to the distances, and a k-d tree built in well under a second.
+    tgt_eval = _subset(target, 10 * max_points, measured)
     quality = alignment_quality(
         _subset(warped, max_points, measured), None, threshold_n / scale, target_tree=cKDTree(tgt_eval)
     )
@@ -394,7 +394,6 @@ def _flow_mode(model, src_n, tgt_n, k, samplings, rng, source_features, target_f
 
 def _rigid_mode(
     predict,
-    model,
     src_n,
     tgt_n,
     k,
