@@ -41,6 +41,18 @@ VARIANTS: dict[str, tuple[dict, list[str], str]] = {
         ["--f3d"],
         "256 centres at set conv 2 (all of set conv 1's), flow-embedding kNN 64",
     ),
+    "fe128": (
+        {"learner": {"npoint": [256, 128, 32, 8], "fe_nsample": 64}},
+        ["--f3d"],
+        "128 centres at set conv 2, flow-embedding kNN 64 (half of them)",
+    ),
+    # Batch norm on a batch of 16 pairs: a 2000-step base model has validation EPE 1.61 with its
+    # running statistics, 2.05 with the statistics of a batch of 16 (3.34 of 4, 1.52 of 64).
+    "bn_freeze": (
+        {"train": {"bn_freeze_step": 500}},
+        ["--f3d"],
+        "batch norm on running statistics after 500 steps",
+    ),
     "lr_decay": (
         {"train": {"lr_decay": 0.7, "lr_decay_steps": 300}},
         ["--f3d"],
@@ -156,16 +168,11 @@ def _rows(path: Path) -> list[dict]:
         return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-def report(root: Path, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out.mkdir(parents=True, exist_ok=True)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5))
-    summary = {}
-    for name, (_, _, what) in VARIANTS.items():
+def _draw(root: Path, names, ax1, ax2, summary: dict) -> list[str]:
+    """Plot each run's validation EPE against step (ax1) and seconds (ax2); fill ``summary``."""
+    drawn = []
+    for name in names:
+        what = VARIANTS[name][2]
         val, train = _rows(root / name / "val.csv"), _rows(root / name / "train.csv")
         if not val or not train:
             continue
@@ -176,6 +183,7 @@ def report(root: Path, out: Path) -> None:
         epe = [r["epe"] for r in val]
         ax1.plot(steps, epe, marker=".", label=name)
         ax2.plot(sec, epe, marker=".", label=name)
+        drawn.append(name)
         summary[name] = {
             "what": what,
             "steps": steps[-1],
@@ -184,27 +192,81 @@ def report(root: Path, out: Path) -> None:
             "val_epe": epe[-1],
             "best_val_epe": min(epe),
             "val_rot_err_deg": val[-1].get("rot_err_deg"),
+            "train_epe_last_100_steps": sum(r["epe"] for r in train[-10:]) / len(train[-10:]),
             "curve": list(zip(steps, epe)),
         }
-    for ax, xl in ((ax1, "step"), (ax2, "training seconds (one thread, two runs side by side)")):
-        ax.set_xlabel(xl)
-        ax.set_ylabel("validation EPE (held-out training shapes)")
-        ax.set_yscale("log")
-        ax.grid(True, which="both", alpha=0.3)
-    ax1.legend(fontsize=8)
-    fig.suptitle("SynthShapes40, cpu preset: validation EPE")
-    fig.tight_layout()
-    fig.savefig(out / "learning_curves.png", dpi=110)
+    return drawn
+
+
+def _zero_flow_epe(root: Path, names, data_root: str) -> dict[int, float]:
+    """Validation EPE of predicting no motion, at each point count the scene runs used."""
+    import torch
+
+    from metareg.core.config import load_config
+    from metareg.data.named import splits
+    from metareg.engine.evaluate import evaluate
+
+    out = {}
+    for name in names:
+        config = load_config(root / name / "study.yaml")
+        n = config.train.num_points
+        if n not in out:
+            _, val, _ = splits("flyingshapes3d", data_root, num_points=n)
+            zero = evaluate(lambda b: torch.zeros_like(b["source"]), val, config)
+            out[n] = zero["epe"]
+    return out
+
+
+def report(root: Path, out: Path, data_root: str = "data") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import FormatStrFormatter
+
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {}
+    shapes = [n for n, (_, extra, _) in VARIANTS.items() if "flyingshapes3d" not in extra]
+    scenes = [n for n in VARIANTS if n not in shapes]
+    for group, names in (("shapes", shapes), ("scenes", scenes)):
+        fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5))
+        drawn = _draw(root, names, ax1, ax2, summary)
+        if not drawn:
+            plt.close(fig)
+            continue
+        if group == "scenes":
+            for points, epe in _zero_flow_epe(root, drawn, data_root).items():
+                for ax in (ax1, ax2):
+                    ax.axhline(epe, ls="--", color="grey", lw=1)
+                ax1.text(
+                    ax1.get_xlim()[0], epe, f" zero flow, {points} points: {epe:.3f}", va="bottom", fontsize=8
+                )
+        for ax, xl in ((ax1, "step"), (ax2, "training seconds (one thread, two runs side by side)")):
+            ax.set_xlabel(xl)
+            ax.set_ylabel(
+                "validation EPE (held-out training " + ("scenes)" if group == "scenes" else "shapes)")
+            )
+            ax.set_yscale("log")
+            ax.yaxis.set_major_formatter(FormatStrFormatter("%.2f"))
+            ax.yaxis.set_minor_formatter(FormatStrFormatter("%.2f"))
+            ax.grid(True, which="both", alpha=0.3)
+        ax1.legend(fontsize=8)
+        title = "FlyingShapes3D, F3D" if group == "scenes" else "SynthShapes40, cpu preset"
+        fig.suptitle(f"{title}: validation EPE")
+        fig.tight_layout()
+        fig.savefig(out / f"learning_curves_{group}.png", dpi=110)
+        plt.close(fig)
     (out / "study.json").write_text(json.dumps(summary, indent=1))
     lines = [
-        "| run | what | steps | s/step | val EPE (last) | best | rot. err (deg) |",
-        "|---|---|---|---|---|---|---|",
+        "| run | what | steps | s/step | val EPE (last) | best | rot. err (deg) | train EPE (last 100 steps) "
+        "|",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, s in summary.items():
         rot = "" if s["val_rot_err_deg"] is None else f"{s['val_rot_err_deg']:.1f}"
         lines.append(
             f"| {name} | {s['what']} | {s['steps']} | {s['s_per_step']:.2f} | {s['val_epe']:.3f} | "
-            f"{s['best_val_epe']:.3f} | {rot} |"
+            f"{s['best_val_epe']:.3f} | {rot} | {s['train_epe_last_100_steps']:.3f} |"
         )
     (out / "study_table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
@@ -226,7 +288,7 @@ def main() -> None:
     if a.action == "run":
         run(a.names or list(VARIANTS), a.root, a.jobs, a.data_root, a.val_every)
     else:
-        report(a.root, a.out)
+        report(a.root, a.out, a.data_root)
 
 
 if __name__ == "__main__":

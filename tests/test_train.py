@@ -75,6 +75,32 @@ def test_resume_gives_bit_identical_parameters(tmp_path):
     assert steps == sorted(set(steps), key=int)
 
 
+def _running_means(model):
+    return {k: v.clone() for k, v in model.state_dict().items() if k.endswith("running_mean")}
+
+
+def test_batch_norm_freezes_at_its_step_and_resumes_exactly(tmp_path):
+    data = RigidPairs(_clouds(), train=True)
+    two = Trainer(_config(2, bn_freeze_step=2), data, tmp_path / "two", progress=False)
+    two.fit()
+    full = Trainer(_config(5, bn_freeze_step=2), data, tmp_path / "full", ckpt_every=3, progress=False)
+    full.fit()
+    # Up to the freeze the statistics move as usual; after it they stay, while the weights train on.
+    before, after = _running_means(two.model), _running_means(full.model)
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert any(not torch.equal(v, _params(full.model)[k]) for k, v in _params(two.model).items())
+    bn = [m for m in full.model.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    assert bn and not any(m.training for m in bn) and full.model.learner.sa1.training
+    part = Trainer(_config(5, bn_freeze_step=2), data, tmp_path / "part", ckpt_every=3, progress=False)
+    part.fit(3)
+    resumed = Trainer(_config(5, bn_freeze_step=2), data, tmp_path / "part", progress=False, resume=True)
+    resumed.fit()
+    for k, v in full.model.state_dict().items():
+        assert torch.equal(v, resumed.model.state_dict()[k]), k
+    with pytest.raises(ValueError, match="train.bn_freeze_step must be >= 0"):
+        _config(2, bn_freeze_step=-1).validate()
+
+
 def test_resume_refuses_another_configuration(tmp_path):
     data = RigidPairs(_clouds(), train=True)
     Trainer(_config(2), data, tmp_path, progress=False).fit()

@@ -149,8 +149,17 @@ class TrainConfig:
     lr_decay_steps: int = 20000
     steps: int = 100_000  # not given in the paper
     seed: int = 0
+    # From this step on, batch norm normalises with its running statistics while training, as at
+    # test time, and stops updating them (0: never, the paper's training). Why: the rows of one
+    # pair are one object, so a batch of 16 pairs gives noisy statistics; a cpu-preset F3D at
+    # 2000 steps has validation EPE 1.61 with running statistics and 2.05 with those of its
+    # batch of 16 (results/study/README.md), so the training loss measures a noisier network
+    # than the one evaluated.
+    bn_freeze_step: int = 0
 
     def validate(self) -> None:
+        if self.bn_freeze_step < 0:
+            raise ValueError(f"train.bn_freeze_step must be >= 0, got {self.bn_freeze_step}.")
         if self.num_points < 1 or self.batch_size < 1 or self.steps < 0 or self.lr_decay_steps < 1:
             raise ValueError("train.num_points, batch_size and lr_decay_steps must be >= 1, steps >= 0.")
         if self.lr <= 0 or not 0 < self.lr_decay <= 1:

@@ -243,6 +243,15 @@ class Trainer:
             return
         self._writer = SummaryWriter(str(self.out_dir / "tb"))
 
+    def _train_mode(self) -> None:
+        """Training mode, with batch norm on its running statistics from train.bn_freeze_step on."""
+        self.model.train()
+        freeze = self.config.train.bn_freeze_step
+        if freeze and self.step >= freeze:
+            for m in self.model.modules():
+                if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                    m.eval()
+
     def _autocast(self):
         if self.amp is None:
             return contextlib.nullcontext()
@@ -261,7 +270,7 @@ class Trainer:
             device=self.device,
             limit=self.val_limit,
         )
-        self.model.train()
+        self._train_mode()
         return summary
 
     def fit(self, steps: int | None = None) -> dict:
@@ -293,10 +302,12 @@ class Trainer:
             from tqdm.auto import tqdm
 
             bar = tqdm(total=total, initial=self.step, desc="train", dynamic_ncols=True)
-        self.model.train()
+        self._train_mode()
         running, last, val = None, {}, None
         t0 = time.perf_counter()
         for batch in loader:
+            if self.step == c.train.bn_freeze_step > 0:
+                self._train_mode()  # from here on batch norm uses (and keeps) its running statistics
             batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
             try:
                 with self._autocast():
