@@ -60,6 +60,7 @@ VARIANTS: dict[str, tuple[dict, list[str], str]] = {
     ),
     "lr_3e-3": ({"train": {"lr": 3e-3}}, ["--f3d"], "lr 3e-3 constant"),
     "batch8": ({"train": {"batch_size": 8, "steps": 4000}}, ["--f3d"], "batch 8, twice the steps"),
+    "batch32": ({"train": {"batch_size": 32, "steps": 1000}}, ["--f3d"], "batch 32, half the steps"),
     "no_cycle": ({"loss": {"cycle_weight": 0.0}}, ["--f3d"], "no cycle-consistency term"),
     "points1024": (
         {
