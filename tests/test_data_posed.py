@@ -83,3 +83,17 @@ def test_bad_arguments():
         PosedPairs([torch.zeros(1, 3)], train=False)[0]
     with pytest.raises(ValueError, match="source is degenerate"):
         register_frame(np.zeros((10, 3)))
+
+
+def test_named_posed_sets_follow_the_unseen_category_protocol(tmp_path):
+    from metareg.data import generate_synthshapes40
+    from metareg.data.named import splits
+
+    generate_synthshapes40(tmp_path / "synthshapes40", n_train=2, n_test=1, workers=1)
+    (tmp_path / "synthshapes40" / ".complete").write_text("2 1\n")
+    train, val, test = splits("synthshapes40_posed", tmp_path)
+    assert len(train) + len(val) == 40 and len(test) == 20  # labels 0-19 train, 20-39 test
+    assert {int(test[i]["label"]) for i in range(len(test))} == set(range(20, 40))
+    assert test.noise == "clean" and train.dataset.noise is None  # the training mixture
+    _, _, po = splits("synthshapes40_posed", tmp_path, noise="po")
+    assert (~po[0]["mask"]).sum() > 0
