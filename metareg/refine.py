@@ -26,6 +26,7 @@ __all__ = [
     "icp",
     "alignment_quality",
     "AlignmentQuality",
+    "principal_axes_starts",
     "rotation_angle_deg",
     "compose",
 ]
@@ -212,6 +213,10 @@ class AlignmentQuality:
         inlier_rms: RMS of the inliers' distances (the fit where the clouds overlap).
         threshold: the inlier distance, in the clouds' units.
         evaluated: how many source points were measured (a seeded subset for huge clouds).
+        robust_cost: mean of min(d, threshold)^2 / threshold^2, in [0, 1]: 0 when every point
+            lies on the target, 1 when none is within the threshold (the truncated quadratic
+            that RANSAC-style methods score hypotheses by; unlike the inlier share it also
+            prefers the tighter of two fits with the same inliers).
     """
 
     rms: float
@@ -219,6 +224,7 @@ class AlignmentQuality:
     inlier_rms: float
     threshold: float
     evaluated: int
+    robust_cost: float
 
 
 def alignment_quality(
@@ -234,4 +240,28 @@ def alignment_quality(
         inlier_rms=float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else float("nan"),
         threshold=float(threshold),
         evaluated=len(moved),
+        robust_cost=float(np.mean(np.minimum(d / threshold, 1.0) ** 2)),
     )
+
+
+def principal_axes_starts(source: np.ndarray, target: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The four proper rotations that put the source's principal axes on the target's, each with
+    the translation that puts the centroids together: (R, t) candidates that need no model.
+
+    The axes are the eigenvectors of each cloud's covariance, ordered by variance; their signs are
+    arbitrary, so every sign choice with det +1 is a candidate. Good starts for complete clouds of
+    elongated shapes, meaningless for round ones or for small overlaps (the polish sorts them out).
+    """
+    cs, ct = source.mean(0), target.mean(0)
+    _, vs = np.linalg.eigh(np.cov((source - cs).T))
+    _, vt = np.linalg.eigh(np.cov((target - ct).T))
+    out = []
+    for signs in ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)):
+        # det(vt D vs^T) = det(vt) det(vs) det(D): flip the last axis when the bases' handedness differs
+        D = np.diag(signs).astype(float)
+        R = vt @ D @ vs.T
+        if np.linalg.det(R) < 0:
+            D[2, 2] *= -1
+            R = vt @ D @ vs.T
+        out.append((R, ct - R @ cs))
+    return out

@@ -19,10 +19,11 @@ What happens between the user's arrays and the model:
    :func:`metareg.refine.robust_kabsch`), move the source, and predict again, until the update
    is below ``tolerance_deg`` (and a matching translation) or ``iterations`` are used. Then
    (``refine='icp'``) a local point-to-plane ICP polish, started from that result, from the
-   centroids put on each other (where the network starts too) and from the identity; the start
-   whose polish puts more source points on the target is kept, and ``result.start`` says
-   which. No per-point flow of a million-point cloud is ever computed: the motion is fitted on
-   samples and applied to every point.
+   centroids put on each other (where the network starts too), from the identity and from the
+   four alignments of the clouds' principal axes; every start is polished briefly on a subset,
+   the one with the lowest robust cost (:class:`metareg.refine.AlignmentQuality`) is polished to
+   the end, and ``result.start`` says which it was. No per-point flow of a million-point cloud
+   is ever computed: the motion is fitted on samples and applied to every point.
 5. Quality, always: RMS distance of the moved source to the target, the share of source points
    within ``inlier_threshold`` of it (default: 5 % of the source's robust radius) and the RMS of
    those; a warning when fewer than half the points are inliers. Huge clouds are measured on a
@@ -52,6 +53,7 @@ from .refine import (
     compose,
     estimate_normals,
     icp,
+    principal_axes_starts,
     robust_kabsch,
     rotation_angle_deg,
 )
@@ -102,7 +104,8 @@ class RegistrationResult:
             below the tolerance.
         network_R, network_t: rigid mode, the motion after the network iterations alone.
         refine: 'icp' or 'none'; start: which start the kept polish came from ('network' or
-            'centroids' or 'identity'); icp_iterations: ICP iterations of the kept polish.
+            'centroids', 'identity' or 'principal axes k'); icp_iterations: ICP iterations of the
+            kept polish.
         seconds: wall-clock time of the registration (reading files excluded).
         history: rigid mode, the rotation angle (degrees) of every network update.
     """
@@ -456,13 +459,15 @@ def _rigid_mode(
         polish = {"target_tree": tree, "target_normals": normals, "min_distance": threshold_n}
         # Every start is polished on a few points; only the best is then polished on all of them.
         best = None
-        starts = (("network", (R, t)), ("centroids", centroids), ("identity", (np.eye(3), np.zeros(3))))
+        starts = [("network", (R, t)), ("centroids", centroids), ("identity", (np.eye(3), np.zeros(3)))]
+        starts += [
+            (f"principal axes {i + 1}", rt) for i, rt in enumerate(principal_axes_starts(src_n, tgt_n))
+        ]
         for start, (R0, t0) in starts:
             Rp, tp, its = icp(src_c, tgt_w, R0, t0, max_iterations=20, **polish)
             q = alignment_quality(src_c @ Rp.T + tp, None, threshold_n, target_tree=tree)
-            score = (q.inlier_fraction, -q.inlier_rms if np.isfinite(q.inlier_rms) else -np.inf)
-            if best is None or score > best[0]:
-                best = (score, start, Rp, tp, its)
+            if best is None or q.robust_cost < best[0]:  # the first start wins ties: the network
+                best = (q.robust_cost, start, Rp, tp, its)
         _, fields["start"], R, t, its = best
         R, t, more = icp(src_w, tgt_w, R, t, **polish)
         fields["icp_iterations"] = its + more

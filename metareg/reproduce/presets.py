@@ -33,6 +33,10 @@ class ReproductionPreset:
     shipped: str | None = None
 
 
+#: The `long` preset's rigid-shape models: the cpu preset with a flow embedding that sees every one of
+#: the 64 set-conv-2 centres of frame 2 (the cpu preset's 16 nearest miss most of a large motion).
+LONG_SHAPES = {"learner": {"fe_nsample": 64}}
+
 #: The `long` preset's scene-flow models see FlyingShapes3D at the paper's 2048 points per frame: at
 #: 512 the point spacing (0.47 m) equals the median flow (0.45 m), so the flow is below what a
 #: frame-2 sampling resolves (results/study/README.md). Set-conv centres x2 and the paper's radii.
@@ -43,16 +47,21 @@ LONG_SCENES = {
 
 REPRO_PRESETS = {
     "quick": ReproductionPreset("cpu", 600, 200, "synthshapes40", "flyingshapes3d", "kittilike", 8192),
-    # What two CPU cores train in about three hours per model, two models side by side (one thread each).
+    # What two CPU cores train in at most three hours per model, two models side by side (one
+    # thread each): 3000 steps at about 2.8 s (F3D) / 3.3 s (ours) per step on the 2.0 GHz,
+    # 108-GFLOP/s 2-core machine of 2026-12-16 (a faster one of 229 GFLOP/s took 1.0-1.2 s).
+    # The learning study (results/study/README.md) chose the flow embedding over all 64 centres of
+    # frame 2 (EPE -21 % at 2000 steps) and the decay of the learning rate (-17 %).
     "long": ReproductionPreset(
         "cpu",
-        9000,
-        1500,
+        3000,
+        500,
         "synthshapes40",
         "flyingshapes3d",
         "kittilike",
         8192,
         seeds=3,
+        shape_config=LONG_SHAPES,
         scene_config=LONG_SCENES,
         shipped="long",
     ),
