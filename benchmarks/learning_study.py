@@ -19,6 +19,7 @@ import argparse
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -169,12 +170,29 @@ def _rows(path: Path) -> list[dict]:
         return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-def _draw(root: Path, names, ax1, ax2, summary: dict) -> list[str]:
-    """Plot each run's validation EPE against step (ax1) and seconds (ax2); fill ``summary``."""
+def _folder(root: Path, out: Path, name: str) -> Path:
+    """A run's logs: its run folder, else the copy a report kept in ``out/runs`` (the run folders
+    live outside the work tree and a new machine may not have them)."""
+    return root / name if (root / name / "val.csv").exists() else out / "runs" / name
+
+
+def _keep_logs(folder: Path, out: Path, name: str) -> None:
+    """Copy a run's train.csv, val.csv and configuration into ``out/runs/name`` (kilobytes, committed)."""
+    dest = out / "runs" / name
+    if folder.resolve() == dest.resolve():
+        return
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in ("train.csv", "val.csv", "study.yaml", "config.yaml"):
+        if (folder / f).exists():
+            shutil.copyfile(folder / f, dest / f)
+
+
+def _draw(runs: dict[str, tuple[Path, str]], out: Path, ax1, ax2, summary: dict) -> list[str]:
+    """Plot each run's (name -> (folder, description)) validation EPE against step (ax1) and
+    seconds (ax2); keep its logs in ``out/runs``; fill ``summary``."""
     drawn = []
-    for name in names:
-        what = VARIANTS[name][2]
-        val, train = _rows(root / name / "val.csv"), _rows(root / name / "train.csv")
+    for name, (folder, label) in runs.items():
+        val, train = _rows(folder / "val.csv"), _rows(folder / "train.csv")
         if not val or not train:
             continue
         # Seconds at each validated step, from the training log (validation time excluded).
@@ -185,8 +203,9 @@ def _draw(root: Path, names, ax1, ax2, summary: dict) -> list[str]:
         ax1.plot(steps, epe, marker=".", label=name)
         ax2.plot(sec, epe, marker=".", label=name)
         drawn.append(name)
+        _keep_logs(folder, out, name)
         summary[name] = {
-            "what": what,
+            "what": label,
             "steps": steps[-1],
             "seconds": sec[-1],
             "s_per_step": train[-1]["seconds"] / train[-1]["step"],
@@ -199,7 +218,7 @@ def _draw(root: Path, names, ax1, ax2, summary: dict) -> list[str]:
     return drawn
 
 
-def _zero_flow_epe(root: Path, names, data_root: str) -> dict[int, float]:
+def _zero_flow_epe(root: Path, out: Path, names, data_root: str) -> dict[int, float]:
     """Validation EPE of predicting no motion, at each point count the scene runs used."""
     import torch
 
@@ -209,7 +228,7 @@ def _zero_flow_epe(root: Path, names, data_root: str) -> dict[int, float]:
 
     out = {}
     for name in names:
-        config = load_config(root / name / "study.yaml")
+        config = load_config(_folder(root, out, name) / "study.yaml")
         n = config.train.num_points
         if n not in out:
             _, val, _ = splits("flyingshapes3d", data_root, num_points=n)
@@ -218,7 +237,10 @@ def _zero_flow_epe(root: Path, names, data_root: str) -> dict[int, float]:
     return out
 
 
-def report(root: Path, out: Path, data_root: str = "data") -> None:
+def report(root: Path, out: Path, data_root: str = "data", extra: dict[str, Path] | None = None) -> None:
+    """Figures, study.json and study_table.md of the variants' runs under ``root`` (or their logs
+    kept in ``out/runs``), and of ``extra`` runs (name -> run folder, e.g. the long preset's)
+    drawn in a figure of their own."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -229,14 +251,27 @@ def report(root: Path, out: Path, data_root: str = "data") -> None:
     summary = {}
     shapes = [n for n, (_, extra, _) in VARIANTS.items() if "flyingshapes3d" not in extra]
     scenes = [n for n in VARIANTS if n not in shapes]
-    for group, names in (("shapes", shapes), ("scenes", scenes)):
+    groups = {
+        group: {n: (_folder(root, out, n), VARIANTS[n][2]) for n in names}
+        for group, names in (("shapes", shapes), ("scenes", scenes))
+    }
+    if extra:
+        # an extra run whose folder is gone is read from the logs an earlier report kept
+        groups["extra"] = {
+            n: (
+                f if (f / "val.csv").exists() else out / "runs" / n,
+                f"outside the study: {f.parent.name}/{f.name}",
+            )
+            for n, f in extra.items()
+        }
+    for group, runs in groups.items():
         fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5))
-        drawn = _draw(root, names, ax1, ax2, summary)
+        drawn = _draw(runs, out, ax1, ax2, summary)
         if not drawn:
             plt.close(fig)
             continue
         if group == "scenes":
-            for points, epe in _zero_flow_epe(root, drawn, data_root).items():
+            for points, epe in _zero_flow_epe(root, out, drawn, data_root).items():
                 for ax in (ax1, ax2):
                     ax.axhline(epe, ls="--", color="grey", lw=1)
                 ax1.text(
@@ -252,7 +287,11 @@ def report(root: Path, out: Path, data_root: str = "data") -> None:
             ax.yaxis.set_minor_formatter(FormatStrFormatter("%.2f"))
             ax.grid(True, which="both", alpha=0.3)
         ax1.legend(fontsize=8)
-        title = "FlyingShapes3D, F3D" if group == "scenes" else "SynthShapes40, cpu preset"
+        title = {
+            "scenes": "FlyingShapes3D, F3D",
+            "shapes": "SynthShapes40, cpu preset",
+            "extra": "SynthShapes40, runs outside the study (the long preset's)",
+        }[group]
         fig.suptitle(f"{title}: validation EPE")
         fig.tight_layout()
         fig.savefig(out / f"learning_curves_{group}.png", dpi=110)
@@ -282,6 +321,13 @@ def main() -> None:
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--data-root", default="data")
     p.add_argument("--val-every", type=int, default=250)
+    p.add_argument(
+        "--extra",
+        nargs="*",
+        default=[],
+        metavar="NAME=FOLDER",
+        help="report: runs outside the study (e.g. the long preset's) drawn in a figure of their own",
+    )
     a = p.parse_intermixed_args()
     unknown = [n for n in a.names if n not in VARIANTS]
     if unknown:
@@ -289,7 +335,13 @@ def main() -> None:
     if a.action == "run":
         run(a.names or list(VARIANTS), a.root, a.jobs, a.data_root, a.val_every)
     else:
-        report(a.root, a.out, a.data_root)
+        extra = {}
+        for item in a.extra:
+            name, sep, folder = item.partition("=")
+            if not sep or not name or not folder:
+                p.error(f"--extra expects NAME=FOLDER, got {item!r}")
+            extra[name] = Path(folder)
+        report(a.root, a.out, a.data_root, extra)
 
 
 if __name__ == "__main__":

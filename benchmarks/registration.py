@@ -14,20 +14,27 @@ Methods, all on the same pairs:
 - ``network``: one application of the model and a robust Kabsch fit (``register(rigid=True,
   refine='none', iterations=1)``);
 - ``network + iterations``: the same iterated to convergence (at most 8);
-- ``register``: the default, iterations then the point-to-plane polish from three starts;
+- ``register``: the default, iterations then the point-to-plane polish from seven starts (the
+  network's result, the centroids, the identity, the four principal-axes alignments);
 - ``ICP``: the project's point-to-point ICP from the identity (:func:`metareg.core.baselines.icp`,
   50 iterations), what the paper's tables use;
 - ``Open3D``: FPFH features + RANSAC + point-to-plane ICP (Open3D's global registration
   pipeline with its tutorial's settings scaled to the cloud size), when ``open3d`` is installed.
 
 Reported per condition and method: rotation error (geodesic, degrees: median, mean, share under
-1, 2 and 5 degrees), translation error (median) and wall-clock time per pair.
+1, 2 and 5 degrees), translation error (median) and wall-clock time per pair, and for the pairs
+off by 5 degrees or more, how many were "as good as the truth": the found motion's truncated
+quadratic cost (:attr:`metareg.refine.AlignmentQuality.robust_cost`, threshold 5 % of the source's
+robust radius, as ``register`` uses) is at most 1.05 times the true motion's. Those are the
+symmetric shapes (a vase, a table) whose surfaces fit as well in another pose: no method that only
+sees the two clouds can tell them apart.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 import warnings
@@ -35,25 +42,32 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from metareg.core.baselines import icp as torch_icp
 from metareg.data.modelnet import euler_to_matrix
+from metareg.data.posed import FRAME_RADIUS, register_frame
 from metareg.data.synthshapes import make_mesh
 from metareg.engine.checkpoint import load_model
-from metareg.refine import rotation_angle_deg
-from metareg.register import DEFAULT_CHECKPOINT, register
+from metareg.refine import alignment_quality, rotation_angle_deg
+from metareg.register import DEFAULT_CHECKPOINT, INLIER_SHARE, register
 
 CONDITIONS = ("clean", "gd", "di", "po")
 SCALE = 10.0
 
 
-def make_pair(index: int, condition: str, num_points: int = 2048, seed: int = 0):
-    """(source, target, R, t) of benchmark pair ``index``: target = R source + t before noise."""
+def make_pair(index: int, condition: str, num_points: int = 2048, seed: int = 0, split: str = "test"):
+    """(source, target, R, t) of benchmark pair ``index``: target = R source + t before noise.
+
+    ``split='test'``: the unseen categories 20-39 (what is reported); ``'train'``: categories
+    0-19 with shapes of another seed, for choosing register's settings without the test pairs.
+    """
     import trimesh
 
-    label = 20 + index % 20  # unseen categories, in turn
+    label = (20 if split == "test" else 0) + index % 20  # in turn
     item = index // 20  # the item-th test shape of that category
-    mesh = make_mesh(label, np.random.default_rng([seed, 1, label, item]))  # the dataset's own seed
+    mesh_seed = [seed, 1, label, item] if split == "test" else [seed, 97, label, item]
+    mesh = make_mesh(label, np.random.default_rng(mesh_seed))  # test: the dataset's own seed
     g = np.random.default_rng([seed, 11, index])
     dense = trimesh.sample.sample_surface(mesh, 8192, seed=g)[0]
     c = dense.mean(0)
@@ -136,9 +150,16 @@ def real_benchmark(poses: int, checkpoint: Path) -> dict:
                 r = register(src, tgt, model=model, rigid=True)
                 net = register(src, tgt, model=model, rigid=True, refine="none")
             R_icp, _ = _icp(src, tgt)
+            tree = cKDTree(tgt)
+            threshold = INLIER_SHARE * FRAME_RADIUS / register_frame(src)[1]
+            found, true = (
+                alignment_quality(src @ Rm.T + tm, None, threshold, target_tree=tree).robust_cost
+                for Rm, tm in ((r.R, r.t), (R, t))
+            )
             rows.append(
                 {
                     "angle_deg": rotation_angle_deg(R),
+                    "as_good_as_true": found <= 1.05 * true,
                     "register_deg": rotation_angle_deg(r.R.T @ R),
                     "network_iterations_deg": rotation_angle_deg(net.R.T @ R),
                     "icp_deg": rotation_angle_deg(R_icp.T @ R),
@@ -159,18 +180,20 @@ def real_benchmark(poses: int, checkpoint: Path) -> dict:
 
 def format_real(result: dict) -> str:
     lines = [
-        "| mesh | poses | register: worst (deg) | median | under 2 deg | network + iterations: median "
-        "| ICP: median | ICP under 2 deg |",
-        "|---|---|---|---|---|---|---|---|",
+        "| mesh | poses | register: worst (deg) | median | under 2 deg | of the rest, as good as the truth "
+        "| network + iterations: median | ICP: median | ICP under 2 deg |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, rows in result.items():
         reg = np.array([r["register_deg"] for r in rows])
         net = np.array([r["network_iterations_deg"] for r in rows])
         icp_ = np.array([r["icp_deg"] for r in rows])
+        as_true = sum(r["as_good_as_true"] for r in rows if r["register_deg"] >= 2)
         lines.append(
             f"| {name} | {len(rows)} | {reg.max():.2f} | {np.median(reg):.2f} | "
-            f"{100 * (reg < 2).mean():.0f} % | "
-            f"{np.median(net):.2f} | {np.median(icp_):.2f} | {100 * (icp_ < 2).mean():.0f} % |"
+            f"{100 * (reg < 2).mean():.0f} % | {as_true} "
+            f"of {int((reg >= 2).sum())} | {np.median(net):.2f} | {np.median(icp_):.2f} | "
+            f"{100 * (icp_ < 2).mean():.0f} % |"
         )
     return "\n".join(lines) + "\n"
 
@@ -236,6 +259,37 @@ def big_scan(folder: Path, checkpoint: Path, source_points: int = 1_000_000, tar
         "printed": done.stdout,
     }
     return out
+
+
+def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0.05, 0.1, 0.2)) -> str:
+    """How ``register``'s tie margin (:data:`metareg.register.TIE_MARGIN`) would choose among its
+    polished starts, on pairs of the *training* categories (never the test pairs): for each
+    margin, the share of pairs whose kept start is under 2 and 5 degrees (the brief polish's
+    rotation, before the final polish)."""
+    import metareg.register as reg
+
+    model, _ = load_model(checkpoint)
+    lines = ["| condition | margin | < 2 deg | < 5 deg |", "|---|---|---|---|"]
+    for cond in conditions:
+        errors = {m: [] for m in margins}
+        for i in range(pairs):
+            src, tgt, R, t = make_pair(i, cond, split="train")
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                r = register(src, tgt, model=model, rigid=True)
+            for m in margins:
+                kept = reg.TIE_MARGIN
+                reg.TIE_MARGIN = m
+                chosen, _ = reg._choose(r.candidates, r.network_R)
+                reg.TIE_MARGIN = kept
+                errors[m].append(rotation_angle_deg(chosen["R"].T @ R))
+        for m in margins:
+            e = np.array(errors[m])
+            lines.append(
+                f"| {LABEL[cond]} | {m:g} | {100 * (e < 2).mean():.0f} % | {100 * (e < 5).mean():.0f} % |"
+            )
+        print("\n".join(lines), flush=True)
+    return "\n".join(lines) + "\n"
 
 
 def _crop(x, g, keep=0.75):
@@ -310,9 +364,12 @@ def benchmark(pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool 
             print("open3d is not installed: its row is left out")
     out = {}
     for cond in conditions:
-        rows = {m: {"rot": [], "trans": [], "sec": [], "poor": []} for m in methods}
+        rows = {m: {"rot": [], "trans": [], "sec": [], "poor": [], "as_true": []} for m in methods}
         for i in range(pairs):
             src, tgt, R, t = make_pair(i, cond)
+            tree = cKDTree(tgt)
+            threshold = INLIER_SHARE * FRAME_RADIUS / register_frame(src)[1]  # register's default
+            true_cost = alignment_quality(src @ R.T + t, None, threshold, target_tree=tree).robust_cost
             for name, fn in methods.items():
                 if name.startswith("Open3D"):
                     o3d.utility.random.seed(i)
@@ -326,6 +383,8 @@ def benchmark(pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool 
                 rows[name]["poor"].append(_reg.last_poor)
                 rows[name]["rot"].append(rotation_angle_deg(R_hat.T @ R))
                 rows[name]["trans"].append(float(np.linalg.norm(t_hat - t)))
+                cost = alignment_quality(src @ R_hat.T + t_hat, None, threshold, target_tree=tree).robust_cost
+                rows[name]["as_true"].append(cost <= 1.05 * true_cost)
         out[cond] = {m: _summary(v) for m, v in rows.items()}
         print(format_condition(cond, out[cond]), flush=True)
     return out
@@ -347,11 +406,14 @@ def _summary(v: dict) -> dict:
     rot, trans, sec = (np.array(v[k]) for k in ("rot", "trans", "sec"))
     flagged = [p for p in v["poor"] if p is not None]
     poor = np.array(flagged, dtype=bool)
+    as_true = np.array(v["as_true"], dtype=bool)
     return {
         # register's own verdict: pairs it warned about, and how many of the pairs over 5 degrees
         "flagged_poor": int(poor.sum()) if flagged else None,
         "bad_flagged": int((poor & (rot >= 5)).sum()) if flagged else None,
         "bad": int((rot >= 5).sum()),
+        # of the pairs off by >= 5 degrees, those whose found motion fits as well as the true one
+        "bad_as_good_as_true": int((as_true & (rot >= 5)).sum()),
         "pairs": len(rot),
         "rot_median_deg": float(np.median(rot)),
         "rot_mean_deg": float(rot.mean()),
@@ -372,17 +434,27 @@ def format_condition(cond: str, rows: dict) -> str:
         f"**{LABEL[cond]}**",
         "",
         "| method | rot. median (deg) | mean | < 1 deg | < 2 deg | < 5 deg | trans. median | s / pair "
-        "| warned (of them >= 5 deg / all >= 5 deg) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| warned (of them >= 5 deg / all >= 5 deg) | >= 5 deg but as good as the truth |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, s in rows.items():
         warned = "" if s["flagged_poor"] is None else f"{s['flagged_poor']} ({s['bad_flagged']} / {s['bad']})"
         lines.append(
             f"| {m} | {s['rot_median_deg']:.2f} | {s['rot_mean_deg']:.2f} | {100 * s['under_1deg']:.0f} % | "
             f"{100 * s['under_2deg']:.0f} % | {100 * s['under_5deg']:.0f} % | {s['trans_median']:.3f} | "
-            f"{s['seconds_per_pair']:.3f} | {warned} |"
+            f"{s['seconds_per_pair']:.3f} | {warned} | {s['bad_as_good_as_true']} of {s['bad']} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def main() -> None:
@@ -405,6 +477,11 @@ def main() -> None:
         metavar="POSES",
         help="instead: POSES random poses of each real mesh (see real_meshes)",
     )
+    p.add_argument(
+        "--margin-study",
+        action="store_true",
+        help="instead: register's tie margin on pairs of the training categories (margin_study)",
+    )
     p.add_argument("--out", type=Path, help="folder for benchmark.md and benchmark.json")
     a = p.parse_args()
     if a.threads:
@@ -416,6 +493,15 @@ def main() -> None:
         if a.out:
             a.out.mkdir(parents=True, exist_ok=True)
             (a.out / "big_scan.json").write_text(json.dumps(big, indent=1))
+        return
+    if a.margin_study:
+        text = margin_study(a.pairs, a.checkpoint, a.conditions)
+        if a.out:
+            a.out.mkdir(parents=True, exist_ok=True)
+            (a.out / "margin_study.md").write_text(
+                f"`python benchmarks/registration.py --margin-study --pairs {a.pairs} --conditions "
+                f"{' '.join(a.conditions)}` (training categories 0-19)\n\n" + text
+            )
         return
     if a.real:
         real = real_benchmark(a.real, a.checkpoint)
@@ -434,7 +520,7 @@ def main() -> None:
         meta = {
             "checkpoint": str(a.checkpoint),
             "pairs": a.pairs,
-            "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
+            "machine": f"{_cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, "
             f"{torch.get_num_threads()} threads",
         }
         (a.out / "benchmark.json").write_text(json.dumps({"meta": meta, "results": result}, indent=1))

@@ -20,9 +20,11 @@ What happens between the user's arrays and the model:
    is below ``tolerance_deg`` (and a matching translation) or ``iterations`` are used. Then
    (``refine='icp'``) a local point-to-plane ICP polish, started from that result, from the
    centroids put on each other (where the network starts too), from the identity and from the
-   four alignments of the clouds' principal axes; every start is polished briefly on a subset,
-   the one with the lowest robust cost (:class:`metareg.refine.AlignmentQuality`) is polished to
-   the end, and ``result.start`` says which it was. No per-point flow of a million-point cloud
+   four alignments of the clouds' principal axes; every start is polished briefly on a subset.
+   Of those whose robust cost (:class:`metareg.refine.AlignmentQuality`) is within 10 % of the
+   lowest, the one nearest to the network's estimate is polished to the end (on a symmetric
+   shape several poses fit equally well, and the network knows which motions are likely);
+   ``result.start`` says which it was, and a warning says when equally good fits lie elsewhere. No per-point flow of a million-point cloud
    is ever computed: the motion is fitted on samples and applied to every point.
 5. Quality, always: RMS distance of the moved source to the target, the share of source points
    within ``inlier_threshold`` of it (default: 5 % of the source's robust radius) and the RMS of
@@ -78,6 +80,11 @@ PAPER_CHECKPOINT = _PRETRAINED / "cpu_synthshapes.pt"
 POOR_INLIER_FRACTION = 0.5
 #: The default inlier distance as a share of the source's robust radius.
 INLIER_SHARE = 0.05
+# Polish starts whose robust costs are within 10 % of the lowest fit equally well (see _choose; the
+# margin was chosen on pairs of the training categories: benchmarks/registration.py --margin-study);
+# fits more than 5 degrees apart are different poses.
+TIE_MARGIN = 0.1
+DISTINCT_DEG = 5.0
 #: Source points the polish compares its starts on, and finishes the best start with.
 SELECT_POINTS, POLISH_POINTS = 1000, 5000
 
@@ -106,6 +113,12 @@ class RegistrationResult:
         refine: 'icp' or 'none'; start: which start the kept polish came from ('network' or
             'centroids', 'identity' or 'principal axes k'); icp_iterations: ICP iterations of the
             kept polish.
+        candidates: rigid mode with the polish, every start after its brief polish: dicts of
+            'start', 'robust_cost' (:attr:`metareg.refine.AlignmentQuality.robust_cost` on the
+            subset) and 'R' (3, 3).
+        alternatives: how many of those fit as well as the kept one (robust cost within
+            ``TIE_MARGIN`` of the lowest) in a pose more than ``DISTINCT_DEG`` away from it: a
+            symmetric shape, whose true pose the clouds alone cannot tell. A warning says so.
         seconds: wall-clock time of the registration (reading files excluded).
         history: rigid mode, the rotation angle (degrees) of every network update.
     """
@@ -128,6 +141,8 @@ class RegistrationResult:
     refine: str | None = None
     start: str | None = None
     icp_iterations: int = 0
+    candidates: list = field(default_factory=list)
+    alternatives: int | None = None
     seconds: float = 0.0
     history: list = field(default_factory=list)
 
@@ -354,6 +369,13 @@ def register(
             f"may overlap too little, or the motion is outside what the model was trained for.",
             stacklevel=2,
         )
+    if result.alternatives:
+        warnings.warn(
+            f"the pose is ambiguous: {result.alternatives} other pose(s) more than {DISTINCT_DEG:g} degrees "
+            f"away fit the target as well (the shape may be symmetric); the one nearest to the network's "
+            f"estimate is kept (result.candidates lists them).",
+            stacklevel=2,
+        )
     return result
 
 
@@ -393,6 +415,23 @@ def _flow_mode(model, src_n, tgt_n, k, samplings, rng, source_features, target_f
             flow_n += carried
             bar.update(1)
     return (flow_n[0] / samplings).cpu().numpy()
+
+
+def _choose(candidates: list[dict], network_R: np.ndarray) -> tuple[dict, int]:
+    """The polished start to keep, and how many other equally good fits lie elsewhere.
+
+    Fits whose robust cost is within ``TIE_MARGIN`` of the lowest are equally good: on a
+    symmetric shape (a vase, a table) another pose fits the surfaces as well as the true one, and
+    which of them scores lowest is decided by sampling noise. Among those, the one nearest to the
+    network's estimate is kept: the network has learned which motions users' pairs have, which
+    the surfaces alone cannot tell. ``alternatives`` counts the equally good fits more than
+    ``DISTINCT_DEG`` away from the kept one (0: the pose is unambiguous).
+    """
+    lowest = min(c["robust_cost"] for c in candidates)
+    tied = [c for c in candidates if c["robust_cost"] <= (1.0 + TIE_MARGIN) * lowest]
+    chosen = min(tied, key=lambda c: rotation_angle_deg(c["R"].T @ network_R))  # ties: the first
+    alternatives = sum(rotation_angle_deg(c["R"].T @ chosen["R"]) > DISTINCT_DEG for c in tied)
+    return chosen, int(alternatives)
 
 
 def _rigid_mode(
@@ -457,18 +496,22 @@ def _rigid_mode(
         tree = cKDTree(tgt_w)
         normals = estimate_normals(tgt_w, tree=tree)
         polish = {"target_tree": tree, "target_normals": normals, "min_distance": threshold_n}
-        # Every start is polished on a few points; only the best is then polished on all of them.
-        best = None
+        # Every start is polished on a few points; only the chosen one is then polished on all of them.
         starts = [("network", (R, t)), ("centroids", centroids), ("identity", (np.eye(3), np.zeros(3)))]
         starts += [
             (f"principal axes {i + 1}", rt) for i, rt in enumerate(principal_axes_starts(src_n, tgt_n))
         ]
+        candidates = []
         for start, (R0, t0) in starts:
             Rp, tp, its = icp(src_c, tgt_w, R0, t0, max_iterations=20, **polish)
             q = alignment_quality(src_c @ Rp.T + tp, None, threshold_n, target_tree=tree)
-            if best is None or q.robust_cost < best[0]:  # the first start wins ties: the network
-                best = (q.robust_cost, start, Rp, tp, its)
-        _, fields["start"], R, t, its = best
+            candidates.append({"start": start, "robust_cost": q.robust_cost, "R": Rp, "t": tp, "its": its})
+        chosen, alternatives = _choose(candidates, R)
+        fields["start"], R, t, its = chosen["start"], chosen["R"], chosen["t"], chosen["its"]
+        fields["candidates"] = [
+            {"start": c["start"], "robust_cost": c["robust_cost"], "R": c["R"]} for c in candidates
+        ]
+        fields["alternatives"] = alternatives
         R, t, more = icp(src_w, tgt_w, R, t, **polish)
         fields["icp_iterations"] = its + more
     fields["R"], fields["t"] = R, t

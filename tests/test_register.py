@@ -386,3 +386,33 @@ def test_colour_model_needs_features():
     assert r.flow.shape == (150, 3)
     with pytest.raises(ValueError, match=r"source_features must have shape \(150, 3\)"):
         register(s, t, model=model, source_features=g.random((10, 3)), target_features=g.random((140, 3)))
+
+
+def test_choose_keeps_the_equal_fit_nearest_the_network():
+    flip = _rotation(np.pi, 0, 0)  # a box's symmetry: this pose fits as well as the true one
+    near = _rotation(0.01, 0, 0)
+    cands = [
+        {"start": "network", "robust_cost": 0.100, "R": near},
+        {"start": "principal axes 2", "robust_cost": 0.098, "R": flip},
+        {"start": "identity", "robust_cost": 0.600, "R": np.eye(3)},
+    ]
+    chosen, alternatives = reg._choose(cands, np.eye(3))
+    assert chosen["start"] == "network" and alternatives == 1
+    # A clearly better fit elsewhere wins: the network's estimate only breaks ties.
+    cands[1]["robust_cost"] = 0.05
+    chosen, alternatives = reg._choose(cands, np.eye(3))
+    assert chosen["start"] == "principal axes 2" and alternatives == 0
+
+
+def test_symmetric_shape_keeps_the_network_pose_and_warns():
+    from test_refine import _box_surface
+
+    g = np.random.default_rng(4)
+    # A box has three 180-degree symmetries; source and target are independent samplings of it.
+    s = _box_surface(600, g, size=(40.0, 20.0, 10.0))
+    R, t = _rotation(0.2, -0.1, 0.15), np.array([5.0, -2.0, 3.0])
+    target = _box_surface(2000, g, size=(40.0, 20.0, 10.0)) @ R.T + t
+    with pytest.warns(UserWarning, match=r"the pose is ambiguous: \d other pose"):
+        r = register(s, target, model=RigidFlow(R, np.zeros(3)), rigid=True, iterations=1)
+    assert rotation_angle_deg(r.R.T @ R) < 1.0 and r.alternatives >= 1
+    assert len(r.candidates) == 7 and {"start", "robust_cost", "R"} <= set(r.candidates[0])

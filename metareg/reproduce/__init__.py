@@ -5,6 +5,11 @@
 Presets of a reproduction:
     quick  embedded synthetic data, the ``cpu`` model preset, a short schedule (Table 2 in about
            15 minutes on two CPU cores). What a laptop can check.
+    long   embedded data, the ``cpu`` model with the learning study's recipe (a flow embedding
+           over all 64 frame-2 centres, lr x0.7 every 500 steps), 3000 steps: at most three hours
+           per model on two slow cores, two side by side; three seeds for Table 2; scene-flow
+           models at 2048 points per frame. Its trained models are shipped in
+           ``metareg/pretrained/long`` and reused unless ``--retrain``.
     paper  the real datasets, the ``paper`` model preset and its full schedule (for a GPU).
     tiny   the ``tiny`` model on a sliver of synthetic data: exercises every code path in
            seconds (tests and CI); its numbers mean nothing.
