@@ -24,8 +24,9 @@ What happens between the user's arrays and the model:
    Of those whose robust cost (:class:`metareg.refine.AlignmentQuality`) is within 10 % of the
    lowest, the one nearest to the network's estimate is polished to the end (on a symmetric
    shape several poses fit equally well, and the network knows which motions are likely);
-   ``result.start`` says which it was, and a warning says when equally good fits lie elsewhere. No per-point flow of a million-point cloud
-   is ever computed: the motion is fitted on samples and applied to every point.
+   ``result.start`` says which it was, and a warning says when equally good fits lie
+   elsewhere. No per-point flow of a million-point cloud is ever computed: the motion is fitted
+   on samples and applied to every point.
 5. Quality, always: RMS distance of the moved source to the target, the share of source points
    within ``inlier_threshold`` of it (default: 5 % of the source's robust radius) and the RMS of
    those; a warning when fewer than half the points are inliers. Huge clouds are measured on a
