@@ -264,14 +264,16 @@ def big_scan(folder: Path, checkpoint: Path, source_points: int = 1_000_000, tar
 def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0.05, 0.1, 0.2)) -> str:
     """How ``register``'s tie margin (:data:`metareg.register.TIE_MARGIN`) would choose among its
     polished starts, on pairs of the *training* categories (never the test pairs): for each
-    margin, the share of pairs whose kept start is under 2 and 5 degrees (the brief polish's
-    rotation, before the final polish)."""
+    margin, and for the earlier rule (three starts, the largest inlier share; its tie-break by
+    inlier RMS left out), the share of pairs whose kept start is under 2 and 5 degrees (the
+    brief polish's rotation, before the final polish)."""
     import metareg.register as reg
 
     model, _ = load_model(checkpoint)
-    lines = ["| condition | margin | < 2 deg | < 5 deg |", "|---|---|---|---|"]
+    lines = ["| condition | rule | < 2 deg | < 5 deg |", "|---|---|---|---|"]
     for cond in conditions:
         errors = {m: [] for m in margins}
+        three = []  # the rule of 2026-12-15: network, centroids, identity; the largest inlier share
         for i in range(pairs):
             src, tgt, R, t = make_pair(i, cond, split="train")
             with warnings.catch_warnings():
@@ -283,12 +285,16 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
                 chosen, _ = reg._choose(r.candidates, r.network_R)
                 reg.TIE_MARGIN = kept
                 errors[m].append(rotation_angle_deg(chosen["R"].T @ R))
-        for m in margins:
-            e = np.array(errors[m])
+            first = max(r.candidates[:3], key=lambda c: c["inlier_fraction"])  # ties: the first
+            three.append(rotation_angle_deg(first["R"].T @ R))
+        rules = [("three starts, largest inlier share", three)]
+        rules += [(f"seven starts, margin {m:g}", errors[m]) for m in margins]
+        for name, e in rules:
+            e = np.array(e)
             lines.append(
-                f"| {LABEL[cond]} | {m:g} | {100 * (e < 2).mean():.0f} % | {100 * (e < 5).mean():.0f} % |"
+                f"| {LABEL[cond]} | {name} | {100 * (e < 2).mean():.0f} % | {100 * (e < 5).mean():.0f} % |"
             )
-        print("\n".join(lines), flush=True)
+        print("\n".join(lines[-len(rules) :]), flush=True)
     return "\n".join(lines) + "\n"
 
 

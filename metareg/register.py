@@ -116,7 +116,7 @@ class RegistrationResult:
             kept polish.
         candidates: rigid mode with the polish, every start after its brief polish: dicts of
             'start', 'robust_cost' (:attr:`metareg.refine.AlignmentQuality.robust_cost` on the
-            subset) and 'R' (3, 3).
+            subset), 'inlier_fraction' and 'R' (3, 3).
         alternatives: how many of those fit as well as the kept one (robust cost within
             ``TIE_MARGIN`` of the lowest) in a pose more than ``DISTINCT_DEG`` away from it: a
             symmetric shape, whose true pose the clouds alone cannot tell. A warning says so.
@@ -506,11 +506,20 @@ def _rigid_mode(
         for start, (R0, t0) in starts:
             Rp, tp, its = icp(src_c, tgt_w, R0, t0, max_iterations=20, **polish)
             q = alignment_quality(src_c @ Rp.T + tp, None, threshold_n, target_tree=tree)
-            candidates.append({"start": start, "robust_cost": q.robust_cost, "R": Rp, "t": tp, "its": its})
+            candidates.append(
+                {
+                    "start": start,
+                    "robust_cost": q.robust_cost,
+                    "inlier_fraction": q.inlier_fraction,
+                    "R": Rp,
+                    "t": tp,
+                    "its": its,
+                }
+            )
         chosen, alternatives = _choose(candidates, R)
         fields["start"], R, t, its = chosen["start"], chosen["R"], chosen["t"], chosen["its"]
         fields["candidates"] = [
-            {"start": c["start"], "robust_cost": c["robust_cost"], "R": c["R"]} for c in candidates
+            {k: c[k] for k in ("start", "robust_cost", "inlier_fraction", "R")} for c in candidates
         ]
         fields["alternatives"] = alternatives
         R, t, more = icp(src_w, tgt_w, R, t, **polish)
