@@ -274,6 +274,7 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
     for cond in conditions:
         errors = {m: [] for m in margins}
         three = []  # the rule of 2026-12-15: network, centroids, identity; the largest inlier share
+        three_tied = []  # the same three starts, register's tie rule (at its TIE_MARGIN)
         for i in range(pairs):
             src, tgt, R, t = make_pair(i, cond, split="train")
             with warnings.catch_warnings():
@@ -287,7 +288,8 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
                 errors[m].append(rotation_angle_deg(chosen["R"].T @ R))
             first = max(r.candidates[:3], key=lambda c: c["inlier_fraction"])  # ties: the first
             three.append(rotation_angle_deg(first["R"].T @ R))
-        rules = [("three starts, largest inlier share", three)]
+            three_tied.append(rotation_angle_deg(reg._choose(r.candidates[:3], r.network_R)[0]["R"].T @ R))
+        rules = [("three starts, largest inlier share", three), ("three starts, margin 0.1", three_tied)]
         rules += [(f"seven starts, margin {m:g}", errors[m]) for m in margins]
         for name, e in rules:
             e = np.array(e)
