@@ -48,8 +48,9 @@ LONG_SCENES = {
 REPRO_PRESETS = {
     "quick": ReproductionPreset("cpu", 600, 200, "synthshapes40", "flyingshapes3d", "kittilike", 8192),
     # What two CPU cores train in at most three hours per model, two models side by side (one
-    # thread each): 3000 steps at about 2.8 s (F3D) / 3.3 s (ours) per step on the 2.0 GHz,
-    # 108-GFLOP/s 2-core machine of 2026-12-16 (a faster one of 229 GFLOP/s took 1.0-1.2 s).
+    # thread each): 3000 steps at about 2.0 s (F3D) / 2.4 s (ours) per step, the two alone on the
+    # 2.0 GHz, 108-GFLOP/s 2-core machine of 2026-12-16: 1.7-2 h per model, with room for the
+    # slowdown when other work shares the cores (a faster machine of 229 GFLOP/s took 1.0-1.2 s).
     # The learning study (results/study/README.md) chose the flow embedding over all 64 centres of
     # frame 2 (EPE -21 % at 2000 steps) and the decay of the learning rate (-17 %).
     "long": ReproductionPreset(
