@@ -170,10 +170,10 @@ def _rows(path: Path) -> list[dict]:
         return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-def _folder(root: Path, out: Path, name: str) -> Path:
-    """A run's logs: its run folder, else the copy a report kept in ``out/runs`` (the run folders
-    live outside the work tree and a new machine may not have them)."""
-    return root / name if (root / name / "val.csv").exists() else out / "runs" / name
+def _folder(run: Path, out: Path, name: str) -> Path:
+    """A run's logs: its run folder, else the copy a report kept in ``out/runs/name`` (the run
+    folders live outside the work tree and a new machine may not have them)."""
+    return run if (run / "val.csv").exists() else out / "runs" / name
 
 
 def _keep_logs(folder: Path, out: Path, name: str) -> None:
@@ -228,7 +228,7 @@ def _zero_flow_epe(root: Path, out: Path, names, data_root: str) -> dict[int, fl
 
     out = {}
     for name in names:
-        config = load_config(_folder(root, out, name) / "study.yaml")
+        config = load_config(_folder(root / name, out, name) / "study.yaml")
         n = config.train.num_points
         if n not in out:
             _, val, _ = splits("flyingshapes3d", data_root, num_points=n)
@@ -252,17 +252,12 @@ def report(root: Path, out: Path, data_root: str = "data", extra: dict[str, Path
     shapes = [n for n, (_, extra, _) in VARIANTS.items() if "flyingshapes3d" not in extra]
     scenes = [n for n in VARIANTS if n not in shapes]
     groups = {
-        group: {n: (_folder(root, out, n), VARIANTS[n][2]) for n in names}
+        group: {n: (_folder(root / n, out, n), VARIANTS[n][2]) for n in names}
         for group, names in (("shapes", shapes), ("scenes", scenes))
     }
     if extra:
-        # an extra run whose folder is gone is read from the logs an earlier report kept
         groups["extra"] = {
-            n: (
-                f if (f / "val.csv").exists() else out / "runs" / n,
-                f"outside the study: {f.parent.name}/{f.name}",
-            )
-            for n, f in extra.items()
+            n: (_folder(f, out, n), f"outside the study: {f.parent.name}/{f.name}") for n, f in extra.items()
         }
     for group, runs in groups.items():
         fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5))

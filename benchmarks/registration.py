@@ -46,13 +46,14 @@ from scipy.spatial import cKDTree
 
 from metareg.core.baselines import icp as torch_icp
 from metareg.data.modelnet import euler_to_matrix
-from metareg.data.posed import FRAME_RADIUS, register_frame
 from metareg.data.synthshapes import make_mesh
 from metareg.engine.checkpoint import load_model
 from metareg.refine import alignment_quality, rotation_angle_deg
-from metareg.register import DEFAULT_CHECKPOINT, INLIER_SHARE, register
+from metareg.register import DEFAULT_CHECKPOINT, default_inlier_threshold, register
 
 CONDITIONS = ("clean", "gd", "di", "po")
+# A found motion is "as good as the truth" when its robust cost is at most this times the true motion's.
+AS_GOOD = 1.05
 SCALE = 10.0
 
 
@@ -150,16 +151,11 @@ def real_benchmark(poses: int, checkpoint: Path) -> dict:
                 r = register(src, tgt, model=model, rigid=True)
                 net = register(src, tgt, model=model, rigid=True, refine="none")
             R_icp, _ = _icp(src, tgt)
-            tree = cKDTree(tgt)
-            threshold = INLIER_SHARE * FRAME_RADIUS / register_frame(src)[1]
-            found, true = (
-                alignment_quality(src @ Rm.T + tm, None, threshold, target_tree=tree).robust_cost
-                for Rm, tm in ((r.R, r.t), (R, t))
-            )
+            cost = _robust_cost(src, tgt)
             rows.append(
                 {
                     "angle_deg": rotation_angle_deg(R),
-                    "as_good_as_true": found <= 1.05 * true,
+                    "as_good_as_true": cost(r.R, r.t) <= AS_GOOD * cost(R, t),
                     "register_deg": rotation_angle_deg(r.R.T @ R),
                     "network_iterations_deg": rotation_angle_deg(net.R.T @ R),
                     "icp_deg": rotation_angle_deg(R_icp.T @ R),
@@ -274,17 +270,14 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
     for cond in conditions:
         errors = {m: [] for m in margins}
         three = []  # the rule of 2026-12-15: network, centroids, identity; the largest inlier share
-        three_tied = []  # the same three starts, register's tie rule (at its TIE_MARGIN)
+        three_tied = []  # the same three starts, register's tie rule (at its TIE_MARGIN, 0.1)
         for i in range(pairs):
             src, tgt, R, t = make_pair(i, cond, split="train")
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 r = register(src, tgt, model=model, rigid=True)
             for m in margins:
-                kept = reg.TIE_MARGIN
-                reg.TIE_MARGIN = m
-                chosen, _ = reg._choose(r.candidates, r.network_R)
-                reg.TIE_MARGIN = kept
+                chosen, _ = reg._choose(r.candidates, r.network_R, margin=m)
                 errors[m].append(rotation_angle_deg(chosen["R"].T @ R))
             first = max(r.candidates[:3], key=lambda c: c["inlier_fraction"])  # ties: the first
             three.append(rotation_angle_deg(first["R"].T @ R))
@@ -298,6 +291,17 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
             )
         print("\n".join(lines[-len(rules) :]), flush=True)
     return "\n".join(lines) + "\n"
+
+
+def _robust_cost(src: np.ndarray, tgt: np.ndarray):
+    """(R, t) -> the truncated-quadratic cost of src moved by it against tgt, at register's
+    default inlier threshold (one k-d tree per pair, shared by every motion scored)."""
+    tree, threshold = cKDTree(tgt), default_inlier_threshold(src)
+
+    def cost(R, t) -> float:
+        return alignment_quality(src @ R.T + t, None, threshold, target_tree=tree).robust_cost
+
+    return cost
 
 
 def _crop(x, g, keep=0.75):
@@ -375,9 +379,8 @@ def benchmark(pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool 
         rows = {m: {"rot": [], "trans": [], "sec": [], "poor": [], "as_true": []} for m in methods}
         for i in range(pairs):
             src, tgt, R, t = make_pair(i, cond)
-            tree = cKDTree(tgt)
-            threshold = INLIER_SHARE * FRAME_RADIUS / register_frame(src)[1]  # register's default
-            true_cost = alignment_quality(src @ R.T + t, None, threshold, target_tree=tree).robust_cost
+            cost = _robust_cost(src, tgt)
+            true_cost = cost(R, t)
             for name, fn in methods.items():
                 if name.startswith("Open3D"):
                     o3d.utility.random.seed(i)
@@ -391,8 +394,7 @@ def benchmark(pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool 
                 rows[name]["poor"].append(_reg.last_poor)
                 rows[name]["rot"].append(rotation_angle_deg(R_hat.T @ R))
                 rows[name]["trans"].append(float(np.linalg.norm(t_hat - t)))
-                cost = alignment_quality(src @ R_hat.T + t_hat, None, threshold, target_tree=tree).robust_cost
-                rows[name]["as_true"].append(cost <= 1.05 * true_cost)
+                rows[name]["as_true"].append(cost(R_hat, t_hat) <= AS_GOOD * true_cost)
         out[cond] = {m: _summary(v) for m, v in rows.items()}
         print(format_condition(cond, out[cond]), flush=True)
     return out

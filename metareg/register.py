@@ -67,6 +67,7 @@ __all__ = [
     "RegistrationResult",
     "register",
     "normalisation",
+    "default_inlier_threshold",
     "resolve_checkpoint",
     "POOR_INLIER_FRACTION",
 ]
@@ -418,10 +419,17 @@ def _flow_mode(model, src_n, tgt_n, k, samplings, rng, source_features, target_f
     return (flow_n[0] / samplings).cpu().numpy()
 
 
-def _choose(candidates: list[dict], network_R: np.ndarray) -> tuple[dict, int]:
+def default_inlier_threshold(source: np.ndarray) -> float:
+    """The inlier distance ``register`` uses when none is given, in the source's units:
+    :data:`INLIER_SHARE` of its robust radius (:func:`metareg.data.posed.register_frame`)."""
+    return FRAME_RADIUS * INLIER_SHARE / normalisation(np.asarray(source, dtype=np.float64))[1]
+
+
+def _choose(candidates: list[dict], network_R: np.ndarray, margin: float = TIE_MARGIN) -> tuple[dict, int]:
     """The polished start to keep, and how many other equally good fits lie elsewhere.
 
-    Fits whose robust cost is within ``TIE_MARGIN`` of the lowest are equally good: on a
+    Fits whose robust cost is within ``margin`` (default :data:`TIE_MARGIN`) of the lowest are
+    equally good: on a
     symmetric shape (a vase, a table) another pose fits the surfaces as well as the true one, and
     which of them scores lowest is decided by sampling noise. Among those, the one nearest to the
     network's estimate is kept: the network has learned which motions users' pairs have, which
@@ -429,7 +437,7 @@ def _choose(candidates: list[dict], network_R: np.ndarray) -> tuple[dict, int]:
     ``DISTINCT_DEG`` away from the kept one (0: the pose is unambiguous).
     """
     lowest = min(c["robust_cost"] for c in candidates)
-    tied = [c for c in candidates if c["robust_cost"] <= (1.0 + TIE_MARGIN) * lowest]
+    tied = [c for c in candidates if c["robust_cost"] <= (1.0 + margin) * lowest]
     chosen = min(tied, key=lambda c: rotation_angle_deg(c["R"].T @ network_R))  # ties: the first
     alternatives = sum(rotation_angle_deg(c["R"].T @ chosen["R"]) > DISTINCT_DEG for c in tied)
     return chosen, int(alternatives)
