@@ -82,6 +82,14 @@ def test_fps_breaks_ties_by_lowest_index():
     assert torch.equal(ops.farthest_point_sample(xyz, 20), fps_reference(xyz, 20))
 
 
+def test_fps_torch_loop_matches_reference():
+    # The loop that runs on GPUs runs on the CPU for half-precision clouds; integer coordinates
+    # are exact in bfloat16, so its indices must equal the reference's (ties included).
+    g = torch.Generator().manual_seed(6)
+    xyz = torch.randint(0, 4, (2, 50, 3), generator=g).float()
+    assert torch.equal(ops.farthest_point_sample(xyz.bfloat16(), 20), fps_reference(xyz, 20))
+
+
 def test_fps_selects_distinct_points_and_spreads():
     xyz = _cloud(2, 200, seed=1)
     idx = ops.farthest_point_sample(xyz, 50)

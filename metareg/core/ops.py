@@ -15,8 +15,6 @@ features.
 
 from __future__ import annotations
 
-import contextlib
-
 import torch
 
 __all__ = [
@@ -103,6 +101,9 @@ def farthest_point_sample(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
     B, N, _ = xyz.shape
     if not 1 <= npoint <= N:
         raise ValueError(f"npoint must be between 1 and the number of points ({N}), got {npoint}.")
+    if xyz.device.type == "cpu" and xyz.dtype in (torch.float32, torch.float64):
+        return torch.from_numpy(_fps_numpy(xyz.detach().numpy(), npoint))
+    # Other devices (and half-precision clouds, which numpy lacks): the same steps in torch.
     idx = torch.zeros(B, npoint, dtype=torch.long, device=xyz.device)
     min_d = torch.full((B, N), float("inf"), dtype=xyz.dtype, device=xyz.device)
     batch = torch.arange(B, device=xyz.device)
@@ -113,37 +114,45 @@ def farthest_point_sample(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
     planar = xyz.transpose(1, 2).contiguous()
     diff = torch.empty_like(planar)
     d = torch.empty_like(min_d)
-    with _one_cpu_thread(xyz.device):
-        for i in range(1, npoint):
-            centre = xyz[batch, last].unsqueeze(2)  # (B, 3, 1)
-            torch.sub(planar, centre, out=diff).square_()
-            torch.add(diff[:, 0], diff[:, 1], out=d).add_(diff[:, 2])  # (B, N)
-            torch.minimum(min_d, d, out=min_d)
-            # max(dim) returns the first maximal index like argmax, at a third of its CPU time.
-            last = min_d.max(-1).indices
-            idx[:, i] = last
+    for i in range(1, npoint):
+        centre = xyz[batch, last].unsqueeze(2)  # (B, 3, 1)
+        torch.sub(planar, centre, out=diff).square_()
+        torch.add(diff[:, 0], diff[:, 1], out=d).add_(diff[:, 2])  # (B, N)
+        torch.minimum(min_d, d, out=min_d)
+        # max(dim) returns the first maximal index like argmax, at a third of its CPU time.
+        last = min_d.max(-1).indices
+        idx[:, i] = last
     return idx
 
 
-@contextlib.contextmanager
-def _one_cpu_thread(device: torch.device):
-    """Run the enclosed CPU ops on one intra-op thread, restoring the count afterwards.
+def _fps_numpy(xyz, npoint: int):
+    """The CPU path of :func:`farthest_point_sample`: (B, N, 3) numpy array -> (B, npoint) int64.
 
-    Farthest point sampling is npoint sequential steps of a few small ops (B x N x 3 values).
-    Splitting ops that small over threads costs a synchronisation per op that exceeds the work:
-    measured on 2 cores, 5x slower per step on an idle machine and over 10x on a loaded one
-    (a descheduled thread stalls every barrier). The thread count is process-wide, so other
-    Python threads running torch ops meanwhile also run on one thread.
+    The same float operations in the same order as the device path ((dx^2 + dy^2) + dz^2 in the
+    cloud's dtype, the first maximal index on ties), so the same indices. The npoint steps are
+    sequential and each is a few ops on B x N values, where a torch op's dispatch costs several
+    times a numpy ufunc's: the torch loop was 3-7x slower on a CPU (2.0 GHz Xeon, one thread,
+    B = 1, N = 512, npoint = 256: 28 ms against 4 ms; B = 16: 79 ms against 28 ms). numpy runs
+    these ufuncs on one thread, as steps this small should: splitting them costs a
+    synchronisation per op that exceeds the work (5-10x slower on 2 cores when torch did).
     """
-    threads = torch.get_num_threads()
-    if device.type != "cpu" or threads == 1:
-        yield
-        return
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
+    import numpy as np
+
+    B, N, _ = xyz.shape
+    planar = np.ascontiguousarray(xyz.transpose(0, 2, 1))  # (B, 3, N)
+    idx = np.zeros((B, npoint), dtype=np.int64)
+    min_d = np.full((B, N), np.inf, dtype=xyz.dtype)
+    diff, d = np.empty_like(planar), np.empty_like(min_d)
+    batch, last = np.arange(B), np.zeros(B, dtype=np.int64)
+    for i in range(1, npoint):
+        np.subtract(planar, xyz[batch, last][:, :, None], out=diff)
+        np.square(diff, out=diff)
+        np.add(diff[:, 0], diff[:, 1], out=d)
+        d += diff[:, 2]
+        np.minimum(min_d, d, out=min_d)
+        last = min_d.argmax(-1)
+        idx[:, i] = last
+    return idx
 
 
 @torch.no_grad()
