@@ -27,6 +27,8 @@ from pathlib import Path
 
 import yaml
 
+from metareg.engine.train import training_seconds
+
 # name -> (configuration overrides on the cpu preset, extra train arguments, what it tests)
 BASE = {"train": {"lr_decay": 1.0, "steps": 2000}}
 VARIANTS: dict[str, tuple[dict, list[str], str]] = {
@@ -196,7 +198,8 @@ def _draw(runs: dict[str, tuple[Path, str]], out: Path, ax1, ax2, summary: dict)
         if not val or not train:
             continue
         # Seconds at each validated step, from the training log (validation time excluded).
-        seconds = {int(r["step"]): r["seconds"] for r in train}
+        # (summed over the sessions of a resumed run)
+        seconds = {int(r["step"]): sec for r, sec in zip(train, training_seconds(train))}
         steps = [int(r["step"]) for r in val]
         sec = [seconds.get(s, float("nan")) for s in steps]
         epe = [r["epe"] for r in val]
@@ -208,7 +211,7 @@ def _draw(runs: dict[str, tuple[Path, str]], out: Path, ax1, ax2, summary: dict)
             "what": label,
             "steps": steps[-1],
             "seconds": sec[-1],
-            "s_per_step": train[-1]["seconds"] / train[-1]["step"],
+            "s_per_step": seconds[int(train[-1]["step"])] / train[-1]["step"],
             "val_epe": epe[-1],
             "best_val_epe": min(epe),
             "val_rot_err_deg": val[-1].get("rot_err_deg"),

@@ -17,7 +17,7 @@ from metareg.data import RigidPairs
 from metareg.engine.batching import StepBatches, eval_loader, step_loader
 from metareg.engine.checkpoint import load_checkpoint, load_model
 from metareg.engine.evaluate import evaluate, model_predictor
-from metareg.engine.train import NonFiniteLossError, Trainer
+from metareg.engine.train import NonFiniteLossError, Trainer, training_seconds
 
 
 def _clouds(n=12, points=160, seed=0):
@@ -73,6 +73,20 @@ def test_resume_gives_bit_identical_parameters(tmp_path):
     # The logs of the resumed run hold each step once.
     steps = [line.split(",")[0] for line in (tmp_path / "part" / "train.csv").read_text().splitlines()[1:]]
     assert steps == sorted(set(steps), key=int)
+    # Its clock goes on from the checkpoint: the logged seconds never drop at the resume.
+    import csv
+
+    rows = list(csv.DictReader((tmp_path / "part" / "train.csv").open()))
+    seconds = [float(r["seconds"]) for r in rows]
+    assert seconds == sorted(seconds)  # the checkpoint is saved after the last row is logged:
+    assert load_checkpoint(tmp_path / "part" / "checkpoint.pt")["seconds"] >= seconds[-1] > 0
+    assert training_seconds(rows) == seconds
+
+
+def test_training_seconds_sums_the_sessions_of_old_logs():
+    # Logs from before the clock was kept in the checkpoint restart at 0 in every resumed session.
+    rows = [{"seconds": s} for s in (10.0, 20.0, 30.0, 4.0, 8.0, 2.0)]
+    assert training_seconds(rows) == [10.0, 20.0, 30.0, 34.0, 38.0, 40.0]
 
 
 def _running_means(model):

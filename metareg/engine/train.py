@@ -37,7 +37,14 @@ from ..core.metrics import flow_metrics
 from .batching import batch_features, step_loader
 from .checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
 
-__all__ = ["Trainer", "TrainingStep", "NonFiniteLossError", "make_optimizer", "keep_freed_memory"]
+__all__ = [
+    "Trainer",
+    "TrainingStep",
+    "NonFiniteLossError",
+    "make_optimizer",
+    "keep_freed_memory",
+    "training_seconds",
+]
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -63,6 +70,23 @@ class TrainingStep(nn.Module):
             source_features=source_features,
             target_features=target_features,
         )
+
+
+def training_seconds(rows: list[dict]) -> list[float]:
+    """The whole run's training seconds at every row of a train.csv (rows as dicts, in order).
+
+    Logs written before 2026-12-16 restarted their clock at 0 in every resumed session; where
+    the seconds drop, the session before is added (up to its last row kept, the checkpoint's
+    step: the log is cut back to it on resume). Newer logs count the whole run and pass through.
+    """
+    out, offset, previous = [], 0.0, None
+    for row in rows:
+        s = float(row["seconds"])
+        if previous is not None and s + offset < previous:
+            offset = previous
+        previous = s + offset
+        out.append(previous)
+    return out
 
 
 def make_optimizer(model: nn.Module, lr: float) -> torch.optim.Adam:
@@ -154,6 +178,9 @@ class Trainer:
 
         torch.manual_seed(config.train.seed)
         self.step = 0
+        # Training seconds before this process (a resumed run's earlier sessions, up to the
+        # checkpoint), so that the logged seconds count the whole run, not the last session.
+        self._seconds_before, self._fit_started = 0.0, None
         if resume:
             if not self.checkpoint_path.is_file():
                 raise FileNotFoundError(f"--resume given, but {self.checkpoint_path} does not exist.")
@@ -176,6 +203,7 @@ class Trainer:
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
             self.step = int(state["step"])
+            self._seconds_before = float(state.get("seconds", 0.0))
             torch.set_rng_state(state["rng"]["torch"])
             if torch.cuda.is_available() and state["rng"].get("cuda"):
                 torch.cuda.set_rng_state_all(state["rng"]["cuda"])
@@ -202,8 +230,17 @@ class Trainer:
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
             "step": self.step,
+            "seconds": self.seconds,
             "rng": rng,
         }
+
+    @property
+    def seconds(self) -> float:
+        """Wall-clock seconds of training so far, over every session of a resumed run (the time
+        of steps lost to an interruption after the last checkpoint is not counted)."""
+        if self._fit_started is None:
+            return self._seconds_before
+        return self._seconds_before + time.perf_counter() - self._fit_started
 
     def save(self) -> None:
         if self.is_main:
@@ -304,7 +341,7 @@ class Trainer:
             bar = tqdm(total=total, initial=self.step, desc="train", dynamic_ncols=True)
         self._train_mode()
         running, last, val = None, {}, None
-        t0 = time.perf_counter()
+        self._seconds_before, self._fit_started = self.seconds, time.perf_counter()  # a second fit() adds on
         for batch in loader:
             if self.step == c.train.bn_freeze_step > 0:
                 self._train_mode()  # from here on batch norm uses (and keeps) its running statistics
@@ -349,7 +386,7 @@ class Trainer:
                     "loss": loss.item(),
                     **{k: v.item() for k, v in terms.items()},
                     "epe": epe,
-                    "seconds": time.perf_counter() - t0,
+                    "seconds": self.seconds,
                 }
                 self._log("train.csv", last)
             if self.val_set is not None and self.val_every and self.step % self.val_every == 0:

@@ -34,8 +34,10 @@ def _logged_seconds(path: Path) -> float | None:
         return None
     import csv
 
+    from ..engine.train import training_seconds
+
     rows = list(csv.DictReader(path.open()))
-    return round(float(rows[-1]["seconds"]), 1) if rows else None
+    return round(training_seconds(rows)[-1], 1) if rows else None
 
 
 class Reproduction:
