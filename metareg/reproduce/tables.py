@@ -93,7 +93,8 @@ def _table2(r: Reproduction, started):
 
 
 def _table3(r: Reproduction, started):
-    ds, _, [((fc, f3d), (mc, meta))] = _table2_models(r)
+    ds, specs, [((fc, f3d), (mc, meta))] = _table2_models(r)
+    r.ship_runs(specs)  # Table 2's seed-0 models: shippable before Table 2's other seeds finish
     rows = {}
     for noise, label in NOISE_LABEL.items():
         rows[f"F3D + {label}"] = r.evaluate(model_predictor(f3d), ds, fc, noise=noise)
