@@ -28,6 +28,8 @@ class ReproductionPreset:
     shape_config: dict | None = None
     scene_config: dict | None = None
     lr_decay: float = 0.7
+    # Steps of the scene-flow models when they differ from ``steps`` (None: the same).
+    scene_steps: int | None = None
     # Folder under metareg/pretrained whose weights are reused (unless --retrain) for runs that are
     # not in the runs folder; `reproduce --ship` writes them there.
     shipped: str | None = None
@@ -44,6 +46,10 @@ LONG_SCENES = {
     "learner": {"npoint": [512, 128, 32, 8], "radius": [0.5, 1.0, 2.0, 4.0]},
     "train": {"num_points": 2048},
 }
+#: Their steps: at 2048 points a step took 4.3 s (F3D) and 5.0 s (ours), two side by side at one
+#: thread each on the 2.0 GHz 2-core machine (2026-12-16, 30 steps each): 3000 steps would be
+#: 3.6-4.2 h, over the three hours a model may take; 2000 are 2.4-2.8 h.
+LONG_SCENE_STEPS = 2000
 
 REPRO_PRESETS = {
     "quick": ReproductionPreset("cpu", 600, 200, "synthshapes40", "flyingshapes3d", "kittilike", 8192),
@@ -64,6 +70,7 @@ REPRO_PRESETS = {
         seeds=3,
         shape_config=LONG_SHAPES,
         scene_config=LONG_SCENES,
+        scene_steps=LONG_SCENE_STEPS,
         shipped="long",
     ),
     "paper": ReproductionPreset(

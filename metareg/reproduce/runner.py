@@ -94,7 +94,7 @@ class Reproduction:
         base = config_from_dict({"preset": self.p.model, **(overrides or {})})
         train = dataclasses.replace(
             base.train,
-            steps=self.p.steps,
+            steps=self.p.scene_steps if task == "scenes" and self.p.scene_steps else self.p.steps,
             lr_decay_steps=self.p.lr_decay_steps,
             lr_decay=self.p.lr_decay,
             batch_size=self.p.batch_size or base.train.batch_size,
@@ -294,8 +294,9 @@ class Reproduction:
             "## Settings",
             "",
             *[f"- {n}" for n in notes],
-            f"- model preset `{self.p.model}`, {self.p.steps} training steps, lr decay x{self.p.lr_decay} "
-            f"every {self.p.lr_decay_steps} steps",
+            f"- model preset `{self.p.model}`, {self.p.steps} training steps"
+            + (f" ({self.p.scene_steps} for the scene-flow models)" if self.p.scene_steps else "")
+            + f", lr decay x{self.p.lr_decay} every {self.p.lr_decay_steps} steps",
             f"- compute: {self.device} ({platform.processor() or platform.machine()}, "
             f"{torch.get_num_threads()} threads, trainings in up to {self.jobs} processes), "
             f"torch {torch.__version__}, "
