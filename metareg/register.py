@@ -75,8 +75,9 @@ __all__ = [
 _PRETRAINED = Path(__file__).resolve().parent / "pretrained"
 #: The tool model, trained for users' poses (signed rotations, partial overlap, outliers, noise).
 DEFAULT_CHECKPOINT = _PRETRAINED / "tool_synthshapes.pt"
-#: The model of the paper's protocol (angles in [0, 45] degrees), selectable by --checkpoint.
-PAPER_CHECKPOINT = _PRETRAINED / "cpu_synthshapes.pt"
+#: The model of the paper's protocol (angles in [0, 45] degrees), selectable by --checkpoint: ours
+#: of the `long` reproduction (Table 2, seed 0).
+PAPER_CHECKPOINT = _PRETRAINED / "long" / "synthshapes40" / "meta_v128.pt"
 
 #: Below this inlier share an alignment is reported as poor (a warning, never silence).
 POOR_INLIER_FRACTION = 0.5

@@ -40,7 +40,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--checkpoint",
         help=f"a trained model (default: the tool model {DEFAULT_CHECKPOINT.name}; the paper-protocol "
-        f"model is {PAPER_CHECKPOINT.name} beside it)",
+        f"model is {PAPER_CHECKPOINT.relative_to(DEFAULT_CHECKPOINT.parent)} beside it)",
     )
     p.add_argument(
         "--out",

@@ -1,0 +1,38 @@
+"""The shipped models: weights only, within the size budget, and reused by what uses them."""
+
+from pathlib import Path
+
+import pytest
+
+from metareg.engine.checkpoint import load_checkpoint
+from metareg.register import DEFAULT_CHECKPOINT, PAPER_CHECKPOINT
+from metareg.reproduce import Reproduction
+
+PRETRAINED = Path(__file__).resolve().parents[1] / "metareg" / "pretrained"
+WEIGHTS = sorted(PRETRAINED.rglob("*.pt"))
+
+
+def test_shipped_weights_fit_the_budget():
+    assert WEIGHTS, "no shipped model found"
+    total = sum(p.stat().st_size for p in WEIGHTS)
+    assert total <= 60 * 2**20, f"shipped weights take {total / 2**20:.1f} MB, more than 60 MB"
+
+
+@pytest.mark.parametrize("path", WEIGHTS, ids=lambda p: str(p.relative_to(PRETRAINED)))
+def test_shipped_models_are_weights_with_their_configuration_and_logs(path):
+    state = load_checkpoint(path)
+    assert "optimizer" not in state and "model" in state and "config" in state
+    for suffix in (".yaml", ".train.csv", ".val.csv"):
+        assert path.with_suffix(suffix).is_file(), f"{path.name} has no {suffix} beside it"
+
+
+def test_register_defaults_exist():
+    assert DEFAULT_CHECKPOINT.is_file() and PAPER_CHECKPOINT.is_file()
+
+
+def test_long_reproduction_reuses_the_shipped_table2_models(tmp_path):
+    # With an empty runs folder, reproduce --preset long takes the shipped seed-0 models instead of
+    # training (their configuration equals the preset's).
+    r = Reproduction("long", runs=tmp_path / "runs", data_root=tmp_path / "data")
+    for run, meta in (("f3d", False), ("meta_v128", True)):
+        assert r.shipped_model(run, r.p.shapes, r.config(meta=meta)) is not None, run
