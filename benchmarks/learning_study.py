@@ -197,7 +197,7 @@ def _draw(runs: dict[str, tuple[Path, str]], out: Path, ax1, ax2, summary: dict)
         val, train = _rows(folder / "val.csv"), _rows(folder / "train.csv")
         if not val or not train:
             continue
-        # Seconds at each validated step, from the training log (validation time excluded).
+        # Seconds at each validated step, from the training log (the time of earlier validations included).
         # (summed over the sessions of a resumed run)
         seconds = {int(r["step"]): sec for r, sec in zip(train, training_seconds(train))}
         steps = [int(r["step"]) for r in val]
