@@ -28,6 +28,10 @@ quadratic cost (:attr:`metareg.refine.AlignmentQuality.robust_cost`, threshold 5
 robust radius, as ``register`` uses) is at most 1.05 times the true motion's. Those are the
 symmetric shapes (a vase, a table) whose surfaces fit as well in another pose: no method that only
 sees the two clouds can tell them apart.
+
+Studies on pairs of the *training* categories (never the test pairs), for choosing register's
+settings: ``--margin-study`` (the tie margin and the number of polish starts) and
+``--iterations-study`` (at most how many network applications, and their tolerance).
 """
 
 from __future__ import annotations
@@ -293,6 +297,41 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
     return "\n".join(lines) + "\n"
 
 
+def iterations_study(
+    pairs: int, checkpoint: Path, conditions, settings=((8, 0.1), (8, 1.0), (4, 0.1))
+) -> str:
+    """What ``register``'s network iterations buy, on pairs of the *training* categories: for each
+    (iterations, tolerance_deg), the share of pairs under 2 and 5 degrees after the polish, the
+    network applications used and the seconds per pair (relative only when the machine is shared)."""
+    model, _ = load_model(checkpoint)
+    lines = [
+        "| condition | iterations (at most) | tolerance (deg) | < 2 deg | < 5 deg | applications used "
+        "| s / pair |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for cond in conditions:
+        made = [make_pair(i, cond, split="train") for i in range(pairs)]
+        for iterations, tolerance in settings:
+            errors, used, seconds = [], [], []
+            for src, tgt, R, _ in made:
+                start = time.perf_counter()
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    r = register(
+                        src, tgt, model=model, rigid=True, iterations=iterations, tolerance_deg=tolerance
+                    )
+                seconds.append(time.perf_counter() - start)
+                errors.append(rotation_angle_deg(r.R.T @ R))
+                used.append(r.iterations)
+            e = np.array(errors)
+            lines.append(
+                f"| {LABEL[cond]} | {iterations} | {tolerance:g} | {100 * (e < 2).mean():.0f} % | "
+                f"{100 * (e < 5).mean():.0f} % | {np.mean(used):.1f} | {np.mean(seconds):.3f} |"
+            )
+            print(lines[-1], flush=True)
+    return "\n".join(lines) + "\n"
+
+
 def _robust_cost(src: np.ndarray, tgt: np.ndarray):
     """(R, t) -> the truncated-quadratic cost of src moved by it against tgt, at register's
     default inlier threshold (one k-d tree per pair, shared by every motion scored)."""
@@ -492,6 +531,11 @@ def main() -> None:
         action="store_true",
         help="instead: register's tie margin on pairs of the training categories (margin_study)",
     )
+    p.add_argument(
+        "--iterations-study",
+        action="store_true",
+        help="instead: register's network iterations on pairs of the training categories (iterations_study)",
+    )
     p.add_argument("--out", type=Path, help="folder for benchmark.md and benchmark.json")
     a = p.parse_args()
     if a.threads:
@@ -503,6 +547,16 @@ def main() -> None:
         if a.out:
             a.out.mkdir(parents=True, exist_ok=True)
             (a.out / "big_scan.json").write_text(json.dumps(big, indent=1))
+        return
+    if a.iterations_study:
+        text = iterations_study(a.pairs, a.checkpoint, a.conditions)
+        if a.out:
+            a.out.mkdir(parents=True, exist_ok=True)
+            (a.out / "iterations_study.md").write_text(
+                f"`python benchmarks/registration.py --iterations-study --pairs {a.pairs} --conditions "
+                f"{' '.join(a.conditions)}` (training categories 0-19; {_cpu_name()}, "
+                f"{torch.get_num_threads()} threads, other work running: seconds are relative)\n\n" + text
+            )
         return
     if a.margin_study:
         text = margin_study(a.pairs, a.checkpoint, a.conditions)
