@@ -397,7 +397,8 @@ def _open3d_pipeline(o3d):
     return run
 
 
-def benchmark(pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool = True) -> dict:
+def benchmark(pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool = True, only=None) -> dict:
+    """Every method on the same pairs; ``only``: a list of method names to run (default: all)."""
     model, _ = load_model(checkpoint)
     methods = {
         "network": lambda s, t: _reg(register(s, t, model=model, rigid=True, refine="none", iterations=1)),
@@ -413,6 +414,11 @@ def benchmark(pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool 
             methods["Open3D FPFH+RANSAC+ICP"] = _open3d_pipeline(o3d)
         except ImportError:
             print("open3d is not installed: its row is left out")
+    if only:
+        unknown = set(only) - set(methods)
+        if unknown:
+            raise SystemExit(f"--methods: unknown {sorted(unknown)}; expected some of {list(methods)}")
+        methods = {m: fn for m, fn in methods.items() if m in only}
     out = {}
     for cond in conditions:
         rows = {m: {"rot": [], "trans": [], "sec": [], "poor": [], "as_true": []} for m in methods}
@@ -513,6 +519,7 @@ def main() -> None:
     p.add_argument("--conditions", nargs="*", default=list(CONDITIONS), choices=CONDITIONS)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--no-open3d", action="store_true")
+    p.add_argument("--methods", nargs="*", help="run only these methods (their names as in the tables)")
     p.add_argument(
         "--big",
         type=Path,
@@ -578,7 +585,7 @@ def main() -> None:
                 f"(checkpoint {a.checkpoint.name})\n\n" + format_real(real)
             )
         return
-    result = benchmark(a.pairs, a.checkpoint, a.conditions, open3d=not a.no_open3d)
+    result = benchmark(a.pairs, a.checkpoint, a.conditions, open3d=not a.no_open3d, only=a.methods)
     if a.out:
         a.out.mkdir(parents=True, exist_ok=True)
         meta = {
@@ -590,7 +597,9 @@ def main() -> None:
         (a.out / "benchmark.json").write_text(json.dumps({"meta": meta, "results": result}, indent=1))
         text = "\n".join(format_condition(c, result[c]) for c in result)
         (a.out / "benchmark.md").write_text(
-            f"`python benchmarks/registration.py --pairs {a.pairs} --out {a.out}` "
+            f"`python benchmarks/registration.py --pairs {a.pairs} --conditions {' '.join(a.conditions)}"
+            + (f" --methods {' '.join(repr(m) for m in a.methods)}" if a.methods else "")
+            + f" --out {a.out}` "
             f"(checkpoint {a.checkpoint.name}; {meta['machine']})\n\n" + text
         )
 

@@ -19,14 +19,15 @@ What happens between the user's arrays and the model:
    :func:`metareg.refine.robust_kabsch`), move the source, and predict again, until the update
    is below ``tolerance_deg`` (and a matching translation) or ``iterations`` are used. Then
    (``refine='icp'``) a local point-to-plane ICP polish, started from that result, from the
-   centroids put on each other (where the network starts too), from the identity and from the
-   four alignments of the clouds' principal axes; every start is polished briefly on a subset.
-   Of those whose robust cost (:class:`metareg.refine.AlignmentQuality`) is within 10 % of the
-   lowest, the one nearest to the network's estimate is polished to the end (on a symmetric
-   shape several poses fit equally well, and the network knows which motions are likely);
-   ``result.start`` says which it was, and a warning says when equally good fits lie
-   elsewhere. No per-point flow of a million-point cloud is ever computed: the motion is fitted
-   on samples and applied to every point.
+   centroids put on each other (where the network starts too) and from the identity; every
+   start is polished briefly on a subset. Of those whose robust cost
+   (:class:`metareg.refine.AlignmentQuality`) is within 10 % of the lowest, the one nearest to
+   the network's estimate is polished to the end (on a symmetric shape several poses fit
+   equally well, and the network knows which motions are likely); ``result.start`` says which
+   it was. Four more starts, the alignments of the clouds' principal axes, are polished too,
+   but only to tell whether other poses fit as well: a warning says so (choosing among them
+   cost accuracy under crops). No per-point flow of a million-point cloud is ever computed:
+   the motion is fitted on samples and applied to every point.
 5. Quality, always: RMS distance of the moved source to the target, the share of source points
    within ``inlier_threshold`` of it (default: 5 % of the source's robust radius) and the RMS of
    those; a warning when fewer than half the points are inliers. Huge clouds are measured on a
@@ -90,6 +91,9 @@ TIE_MARGIN = 0.1
 DISTINCT_DEG = 5.0
 #: Source points the polish compares its starts on, and finishes the best start with.
 SELECT_POINTS, POLISH_POINTS = 1000, 5000
+#: The polish keeps the best of its first starts (network, centroids, identity); the four
+#: principal-axes starts after them only detect other poses that fit as well.
+CHOICE_STARTS = 3
 
 #: Model-space radius of the source (kept for older callers' arithmetic).
 MODEL_RADIUS = FRAME_RADIUS
@@ -119,9 +123,9 @@ class RegistrationResult:
         candidates: rigid mode with the polish, every start after its brief polish: dicts of
             'start', 'robust_cost' (:attr:`metareg.refine.AlignmentQuality.robust_cost` on the
             subset), 'inlier_fraction' and 'R' (3, 3).
-        alternatives: how many of those fit as well as the kept one (robust cost within
-            ``TIE_MARGIN`` of the lowest) in a pose more than ``DISTINCT_DEG`` away from it: a
-            symmetric shape, whose true pose the clouds alone cannot tell. A warning says so.
+        alternatives: how many of those fit at least as well as the kept one (robust cost within
+            ``TIE_MARGIN`` of its own, or lower) in a pose more than ``DISTINCT_DEG`` away from
+            it: a symmetric shape, whose true pose the clouds alone cannot tell. A warning says so.
         seconds: wall-clock time of the registration (reading files excluded).
         history: rigid mode, the rotation angle (degrees) of every network update.
     """
@@ -375,8 +379,9 @@ def register(
     if result.alternatives:
         warnings.warn(
             f"the pose is ambiguous: {result.alternatives} other pose(s) more than {DISTINCT_DEG:g} degrees "
-            f"away fit the target as well (the shape may be symmetric); the one nearest to the network's "
-            f"estimate is kept (result.candidates lists them).",
+            f"away fit the target as well or better (the shape may be symmetric); of the fits from the "
+            f"network, centroid and identity starts, the one nearest to the network's estimate is kept "
+            f"(result.candidates lists them all).",
             stacklevel=2,
         )
     return result
@@ -442,6 +447,18 @@ def _choose(candidates: list[dict], network_R: np.ndarray, margin: float = TIE_M
     chosen = min(tied, key=lambda c: rotation_angle_deg(c["R"].T @ network_R))  # ties: the first
     alternatives = sum(rotation_angle_deg(c["R"].T @ chosen["R"]) > DISTINCT_DEG for c in tied)
     return chosen, int(alternatives)
+
+
+def _alternatives(candidates: list[dict], chosen: dict, margin: float = TIE_MARGIN) -> int:
+    """How many candidates fit at least as well as ``chosen`` (robust cost within ``margin`` of
+    its own, or lower) in a pose more than ``DISTINCT_DEG`` away from it."""
+    return int(
+        sum(
+            c["robust_cost"] <= (1.0 + margin) * chosen["robust_cost"]
+            and rotation_angle_deg(c["R"].T @ chosen["R"]) > DISTINCT_DEG
+            for c in candidates
+        )
+    )
 
 
 def _rigid_mode(
@@ -525,7 +542,11 @@ def _rigid_mode(
                     "its": its,
                 }
             )
-        chosen, alternatives = _choose(candidates, R)
+        # The pose is chosen among the first three; the principal-axes fits only tell whether
+        # other poses fit as well (on 480 pairs of the training categories, choosing among all
+        # seven cost 8 points under crops and gained 2 under outliers: margin_study_120.md).
+        chosen, _ = _choose(candidates[:CHOICE_STARTS], R)
+        alternatives = _alternatives(candidates, chosen)
         fields["start"], R, t, its = chosen["start"], chosen["R"], chosen["t"], chosen["its"]
         fields["candidates"] = [
             {k: c[k] for k in ("start", "robust_cost", "inlier_fraction", "R")} for c in candidates
