@@ -555,25 +555,18 @@ def main() -> None:
             a.out.mkdir(parents=True, exist_ok=True)
             (a.out / "big_scan.json").write_text(json.dumps(big, indent=1))
         return
-    if a.iterations_study:
-        text = iterations_study(a.pairs, a.checkpoint, a.conditions)
-        if a.out:
-            a.out.mkdir(parents=True, exist_ok=True)
-            (a.out / "iterations_study.md").write_text(
-                f"`python benchmarks/registration.py --iterations-study --pairs {a.pairs} --conditions "
-                f"{' '.join(a.conditions)}` (training categories 0-19; {_cpu_name()}, "
-                f"{torch.get_num_threads()} threads, other work running: seconds are relative)\n\n" + text
-            )
-        return
-    if a.margin_study:
-        text = margin_study(a.pairs, a.checkpoint, a.conditions)
-        if a.out:
-            a.out.mkdir(parents=True, exist_ok=True)
-            (a.out / "margin_study.md").write_text(
-                f"`python benchmarks/registration.py --margin-study --pairs {a.pairs} --conditions "
-                f"{' '.join(a.conditions)}` (training categories 0-19)\n\n" + text
-            )
-        return
+    for name, study in (("iterations_study", iterations_study), ("margin_study", margin_study)):
+        if getattr(a, name):
+            text = study(a.pairs, a.checkpoint, a.conditions)
+            if a.out:
+                a.out.mkdir(parents=True, exist_ok=True)
+                (a.out / f"{name}.md").write_text(
+                    f"`python benchmarks/registration.py --{name.replace('_', '-')} --pairs {a.pairs} "
+                    f"--conditions {' '.join(a.conditions)}` (training categories 0-19; {_cpu_name()}, "
+                    f"{torch.get_num_threads()} threads; seconds are relative when other work runs)\n\n"
+                    + text
+                )
+            return
     if a.real:
         real = real_benchmark(a.real, a.checkpoint)
         print(format_real(real))
