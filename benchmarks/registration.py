@@ -31,7 +31,8 @@ sees the two clouds can tell them apart.
 
 Studies on pairs of the *training* categories (never the test pairs), for choosing register's
 settings: ``--margin-study`` (the tie margin and the number of polish starts) and
-``--iterations-study`` (at most how many network applications, and their tolerance).
+``--iterations-study`` (at most how many network applications, their tolerance, and the ICP
+tolerances of the polish).
 """
 
 from __future__ import annotations
@@ -298,37 +299,54 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
 
 
 def iterations_study(
-    pairs: int, checkpoint: Path, conditions, settings=((8, 0.1), (8, 1.0), (4, 0.1))
+    pairs: int,
+    checkpoint: Path,
+    conditions,
+    settings=((8, 0.1, 1e-6, 1e-6), (8, 1.0, 1e-6, 1e-6), (8, 1.0, 1e-3, 1e-4)),
 ) -> str:
-    """What ``register``'s network iterations buy, on pairs of the *training* categories: for each
-    (iterations, tolerance_deg), the share of pairs under 2 and 5 degrees after the polish, the
-    network applications used and the seconds per pair (relative only when the machine is shared)."""
+    """What ``register``'s iterations buy, on pairs of the *training* categories: for each
+    (network iterations at most, their tolerance_deg, the ICP tolerance of the polish starts, of
+    the final polish), the share of pairs under 2 and 5 degrees after the polish, the network
+    applications and ICP iterations used (all starts and the final polish together) and the
+    seconds per pair (relative only when the machine is shared)."""
+    import metareg.register as module
+
     model, _ = load_model(checkpoint)
     lines = [
-        "| condition | iterations (at most) | tolerance (deg) | < 2 deg | < 5 deg | applications used "
-        "| s / pair |",
-        "|---|---|---|---|---|---|---|",
+        "| condition | iterations (at most) | tolerance (deg) | ICP tolerance: starts / final | < 2 deg "
+        "| < 5 deg | applications used | ICP iterations | s / pair |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for cond in conditions:
-        made = [make_pair(i, cond, split="train") for i in range(pairs)]
-        for iterations, tolerance in settings:
-            errors, used, seconds = [], [], []
-            for src, tgt, R, _ in made:
-                start = time.perf_counter()
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    r = register(
-                        src, tgt, model=model, rigid=True, iterations=iterations, tolerance_deg=tolerance
-                    )
-                seconds.append(time.perf_counter() - start)
-                errors.append(rotation_angle_deg(r.R.T @ R))
-                used.append(r.iterations)
-            e = np.array(errors)
-            lines.append(
-                f"| {LABEL[cond]} | {iterations} | {tolerance:g} | {100 * (e < 2).mean():.0f} % | "
-                f"{100 * (e < 5).mean():.0f} % | {np.mean(used):.1f} | {np.mean(seconds):.3f} |"
-            )
-            print(lines[-1], flush=True)
+    kept = module.SELECT_TOLERANCE, module.POLISH_TOLERANCE
+    try:
+        for cond in conditions:
+            made = [make_pair(i, cond, split="train") for i in range(pairs)]
+            for iterations, tolerance, select_tol, polish_tol in settings:
+                module.SELECT_TOLERANCE, module.POLISH_TOLERANCE = select_tol, polish_tol
+                errors, used, icp_used, seconds = [], [], [], []
+                for src, tgt, R, _ in made:
+                    start = time.perf_counter()
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        r = register(
+                            src, tgt, model=model, rigid=True, iterations=iterations, tolerance_deg=tolerance
+                        )
+                    seconds.append(time.perf_counter() - start)
+                    errors.append(rotation_angle_deg(r.R.T @ R))
+                    used.append(r.iterations)
+                    # The kept start's count includes its brief polish, already among the candidates'.
+                    kept_brief = next(c["icp_iterations"] for c in r.candidates if c["start"] == r.start)
+                    brief = sum(c["icp_iterations"] for c in r.candidates)
+                    icp_used.append(brief + r.icp_iterations - kept_brief)
+                e = np.array(errors)
+                lines.append(
+                    f"| {LABEL[cond]} | {iterations} | {tolerance:g} | {select_tol:g} / {polish_tol:g} | "
+                    f"{100 * (e < 2).mean():.0f} % | {100 * (e < 5).mean():.0f} % | {np.mean(used):.1f} | "
+                    f"{np.mean(icp_used):.0f} | {np.mean(seconds):.3f} |"
+                )
+                print(lines[-1], flush=True)
+    finally:
+        module.SELECT_TOLERANCE, module.POLISH_TOLERANCE = kept
     return "\n".join(lines) + "\n"
 
 
@@ -541,7 +559,8 @@ def main() -> None:
     p.add_argument(
         "--iterations-study",
         action="store_true",
-        help="instead: register's network iterations on pairs of the training categories (iterations_study)",
+        help="instead: register's network iterations and ICP tolerances on pairs of the training "
+        "categories (iterations_study)",
     )
     p.add_argument("--out", type=Path, help="folder for benchmark.md and benchmark.json")
     a = p.parse_args()

@@ -91,6 +91,12 @@ TIE_MARGIN = 0.1
 DISTINCT_DEG = 5.0
 #: Source points the polish compares its starts on, and finishes the best start with.
 SELECT_POINTS, POLISH_POINTS = 1000, 5000
+#: ICP iterations at most for each start on the selection points, and the ICP tolerances
+#: (radians, and the same share of the source's size) of the starts and of the final polish.
+#: Chosen on pairs of the training categories (``benchmarks/registration.py --iterations-study``):
+#: 1e-3 / 1e-4 gave the same shares under 2 and 5 degrees as 1e-6 / 1e-6 with a quarter fewer
+#: ICP iterations; most starts stop at the 20-iteration cap either way.
+SELECT_ITERATIONS, SELECT_TOLERANCE, POLISH_TOLERANCE = 20, 1e-3, 1e-4
 #: The polish keeps the best of its first starts (network, centroids, identity); the four
 #: principal-axes starts after them only detect other poses that fit as well.
 CHOICE_STARTS = 3
@@ -122,7 +128,7 @@ class RegistrationResult:
             kept polish.
         candidates: rigid mode with the polish, every start after its brief polish: dicts of
             'start', 'robust_cost' (:attr:`metareg.refine.AlignmentQuality.robust_cost` on the
-            subset), 'inlier_fraction' and 'R' (3, 3).
+            subset), 'inlier_fraction', 'R' (3, 3) and 'icp_iterations' (of that brief polish).
         alternatives: how many of those fit at least as well as the kept one (robust cost within
             ``TIE_MARGIN`` of its own, or lower) in a pose more than ``DISTINCT_DEG`` away from
             it: a symmetric shape, whose true pose the clouds alone cannot tell. A warning says so.
@@ -220,7 +226,7 @@ def register(
     rigid: bool = False,
     refine: str = "icp",
     iterations: int = 8,
-    tolerance_deg: float = 0.1,
+    tolerance_deg: float = 1.0,
     inlier_threshold: float | None = None,
     device: str | torch.device = "cpu",
     seed: int = 0,
@@ -530,7 +536,9 @@ def _rigid_mode(
         ]
         candidates = []
         for start, (R0, t0) in starts:
-            Rp, tp, its = icp(src_c, tgt_w, R0, t0, max_iterations=20, **polish)
+            Rp, tp, its = icp(
+                src_c, tgt_w, R0, t0, max_iterations=SELECT_ITERATIONS, tolerance=SELECT_TOLERANCE, **polish
+            )
             q = alignment_quality(src_c @ Rp.T + tp, None, threshold_n, target_tree=tree)
             candidates.append(
                 {
@@ -549,10 +557,11 @@ def _rigid_mode(
         alternatives = _alternatives(candidates, chosen)
         fields["start"], R, t, its = chosen["start"], chosen["R"], chosen["t"], chosen["its"]
         fields["candidates"] = [
-            {k: c[k] for k in ("start", "robust_cost", "inlier_fraction", "R")} for c in candidates
+            {k: c[k] for k in ("start", "robust_cost", "inlier_fraction", "R")} | {"icp_iterations": c["its"]}
+            for c in candidates
         ]
         fields["alternatives"] = alternatives
-        R, t, more = icp(src_w, tgt_w, R, t, **polish)
+        R, t, more = icp(src_w, tgt_w, R, t, tolerance=POLISH_TOLERANCE, **polish)
         fields["icp_iterations"] = its + more
     fields["R"], fields["t"] = R, t
     return src_n @ R.T + t - src_n, fields

@@ -63,8 +63,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--tolerance-deg",
         type=float,
-        default=0.1,
-        help="rigid mode: stop iterating when an update rotates less than this (0.1)",
+        default=1.0,
+        help="rigid mode: stop iterating when an update rotates less than this, in degrees (1.0)",
     )
     p.add_argument("--transform", help="write the rigid 4 x 4 transform here (np.savetxt; implies --rigid)")
     p.add_argument(

@@ -1,0 +1,60 @@
+"""The registration benchmark's pairs and its settings study (``benchmarks/registration.py``).
+
+The benchmark's tables are only as good as its pairs: seeded, the stated pose, independent
+samplings. The iterations study varies ``register``'s module constants and must put them back.
+"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+registration = pytest.importorskip("registration")
+
+import metareg.register as reg  # noqa: E402
+from metareg.refine import rotation_angle_deg  # noqa: E402
+
+
+def test_pairs_are_seeded_posed_and_sampled_independently():
+    s, t, R, tr = registration.make_pair(3, "clean")
+    s2, t2, R2, _ = registration.make_pair(3, "clean")
+    np.testing.assert_array_equal(s, s2)
+    np.testing.assert_array_equal(t, t2)
+    assert s.shape == t.shape == (2048, 3)
+    assert np.allclose(R.T @ R, np.eye(3)) and np.linalg.det(R) > 0 and 0 < rotation_angle_deg(R) < 80
+    # Independent samplings: no target point is a moved source point.
+    nearest = np.linalg.norm((s[:200] @ R.T + tr)[:, None] - t[None], axis=-1).min(axis=1)
+    assert nearest.min() > 1e-6
+    # Training-category pairs are other shapes than the test pairs.
+    assert not np.allclose(registration.make_pair(3, "clean", split="train")[0], s)
+    # Crops keep 75 % of each cloud; P.O. adds 148 outliers (7.2 % of 2048) to each.
+    assert len(registration.make_pair(3, "di")[0]) == 1536
+    assert len(registration.make_pair(3, "po")[0]) == 2048 + 148
+
+
+def test_iterations_study_reports_each_setting_and_restores_the_polish(tiny_model):
+    kept = reg.SELECT_TOLERANCE, reg.POLISH_TOLERANCE
+    text = registration.iterations_study(
+        1, tiny_model, ["clean"], settings=((2, 1.0, 1e-2, 1e-3), (1, 1.0, 1e-6, 1e-6))
+    )
+    rows = [line for line in text.splitlines() if line.startswith("| clean")]
+    assert len(rows) == 2 and "| 0.01 / 0.001 |" in rows[0] and "| 1e-06 / 1e-06 |" in rows[1]
+    assert float(rows[1].split("|")[7]) == 1.0  # at most one network application
+    assert (reg.SELECT_TOLERANCE, reg.POLISH_TOLERANCE) == kept
+
+
+@pytest.fixture
+def tiny_model(tmp_path):
+    import torch
+
+    from metareg.core.config import preset
+    from metareg.core.meta import MetaRegistration
+    from metareg.engine.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    model = MetaRegistration(preset("tiny"))
+    path = tmp_path / "tiny.pt"
+    save_checkpoint(path, {"config": model.config.to_dict(), "model": model.state_dict(), "step": 0})
+    return path
