@@ -7,8 +7,8 @@ regenerated from the dataset's seeds; source and target are 2048 points each, sa
 *independently* from the mesh (no shared points), in the unit sphere x 10. Pose: Euler angles about
 x, y, z each uniform in [-45, 45] degrees (either sign), translation uniform in [-5, 5]^3.
 Conditions (the paper's strengths): clean; G.D. (Gaussian drift, std 0.05, both clouds); D.I.
-(each cloud keeps the 75 % of its points nearest to a random point of its own); P.O. (148 of
-2048 = 7.2 % outliers, uniform in each cloud's bounding cube). Every pair is seeded by its index.
+(each cloud keeps the 75 % of its points nearest to a random point of its own); P.O. (148
+outliers, 7.2 % of 2048, added to each cloud, uniform in its bounding box). Every pair is seeded by its index.
 
 Methods, all on the same pairs:
 - ``network``: one application of the model and a robust Kabsch fit (``register(rigid=True,
