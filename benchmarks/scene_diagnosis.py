@@ -25,14 +25,14 @@ import torch.nn.functional as F
 from metareg.core.baselines import icp
 from metareg.core.meta import MetaRegistration
 from metareg.core.metrics import flow_metrics
+from metareg.engine.batching import collate_pairs
 from metareg.engine.checkpoint import load_model
 from metareg.engine.train import TrainingStep, make_optimizer
 from metareg.reproduce.runner import Reproduction
 
 
 def _batch(dataset, count: int) -> dict:
-    items = [dataset[i] for i in range(count)]
-    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+    return collate_pairs([dataset[i] for i in range(count)])
 
 
 def _epe(flow, batch) -> float:
