@@ -282,11 +282,11 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
                 warnings.simplefilter("ignore")
                 r = register(src, tgt, model=model, rigid=True)
             for m in margins:
-                chosen, _ = reg._choose(r.candidates, r.network_R, margin=m)
+                chosen = reg._choose(r.candidates, r.network_R, margin=m)
                 errors[m].append(rotation_angle_deg(chosen["R"].T @ R))
             first = max(r.candidates[:3], key=lambda c: c["inlier_fraction"])  # ties: the first
             three.append(rotation_angle_deg(first["R"].T @ R))
-            three_tied.append(rotation_angle_deg(reg._choose(r.candidates[:3], r.network_R)[0]["R"].T @ R))
+            three_tied.append(rotation_angle_deg(reg._choose(r.candidates[:3], r.network_R)["R"].T @ R))
         rules = [("three starts, largest inlier share", three), ("three starts, margin 0.1", three_tied)]
         rules += [(f"seven starts, margin {m:g}", errors[m]) for m in margins]
         for name, e in rules:

@@ -3,15 +3,35 @@
     python benchmarks/scene_diagnosis.py fit --data-root /work/data [--steps 150]
     python benchmarks/scene_diagnosis.py predict --data-root /work/data \
         --checkpoint /work/runs/long/long/flyingshapes3d/f3d/checkpoint.pt
+    python benchmarks/scene_diagnosis.py occupancy --data-root /work/data [--radius 1.5 3 6 12]
+    python benchmarks/scene_diagnosis.py bounds --data-root /work/data
+    python benchmarks/scene_diagnosis.py variant --data-root /work/data --steps 300 \
+        --out /work/runs/scene_variants/no_cycle loss.cycle_weight=0
 
 ``fit``: a fresh F3D of the `long` scene configuration trained on four fixed *training* scenes
-(the trainer's loss, Adam at lr 1e-3, one thread). If its EPE on them does not fall far below
-the zero flow, the loss, the mask or the flow head is broken; if it does, the pipeline can
-represent scene flow and a plateau at the zero flow in a real run is a matter of learning.
+(the trainer's loss, Adam at lr 1e-3, one thread; ``--resample``: other random points of the
+same four scenes every step, so that memorising point positions does not help). If its EPE on
+them does not fall far below the zero flow, the loss, the mask or the flow head is broken; if
+it does, the pipeline can represent scene flow and a plateau at the zero flow in a real run is
+a matter of learning.
 
 ``predict``: a trained checkpoint on eight *validation* scenes: the mean length of its predicted
 flow against the true one, the cosine between the two, and its EPE beside the zero flow's and
 the project's ICP's. A model that learned nothing predicts a flow of near zero length.
+
+``occupancy``: how many points each set conv's balls hold on eight training scenes (frame 1,
+the training sampling), level by level with the model's own farthest-point sampling: a ball
+holding only its centre gives the set conv no geometry to describe.
+
+``bounds``: what one motion per scene explains, on the 20 validation scenes: the EPE of the
+zero flow, of the best constant flow (the per-axis median of the true flow) and of the best
+rigid motion (least-squares fit to the true flow), each over the valid points. A model that
+only finds the scene's dominant motion reaches the middle number.
+
+``variant``: a fresh F3D of the `long` scene configuration with some settings changed
+(``section.field=value``, YAML values) trained on the whole training split for ``--steps`` with
+the trainer of ``reproduce`` (its log in ``--out``), then validated beside the zero flow and ICP
+on the 20 validation scenes: does the change leave the zero-flow plateau?
 """
 
 from __future__ import annotations
@@ -19,6 +39,7 @@ from __future__ import annotations
 import argparse
 import time
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -39,10 +60,27 @@ def _epe(flow, batch) -> float:
     return float(flow_metrics(flow, batch["flow"], batch.get("mask"))["epe"].mean())
 
 
-def fit(data_root: str, steps: int) -> None:
+def _changed_config(r: Reproduction, changes: list[str]):
+    """The `long` scene F3D configuration with ``section.field=value`` changes (YAML values)."""
+    import yaml
+
+    from metareg.core.config import config_from_dict
+
+    base = r.config(meta=False, task="scenes").to_dict()
+    for change in changes:
+        key, _, value = change.partition("=")
+        section, _, name = key.partition(".")
+        if not value or section not in base or name not in base[section]:
+            raise SystemExit(f"'{change}' is not section.field=value of the configuration.")
+        base[section][name] = yaml.safe_load(value)
+    return config_from_dict(base)
+
+
+def fit(data_root: str, steps: int, changes: list[str], resample: bool) -> None:
     r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
-    config = r.config(meta=False, task="scenes")
+    config = _changed_config(r, changes)
     train, _, _ = r.data(r.p.scenes, config)
+    torch.manual_seed(0)
     batch = _batch(train, 4)
     torch.manual_seed(0)
     model = MetaRegistration(config)
@@ -51,6 +89,8 @@ def fit(data_root: str, steps: int) -> None:
     start = time.perf_counter()
     for i in range(steps + 1):
         model.train()
+        if resample:  # the same four scenes, other random points of each frame every step
+            batch = _batch(train, 4)
         loss, _, out = step(batch)
         optimizer.zero_grad()
         loss.backward()
@@ -84,16 +124,103 @@ def predict(data_root: str, checkpoint: str) -> None:
     )
 
 
+@torch.no_grad()
+def occupancy(data_root: str, radius: list[float] | None) -> None:
+    from metareg.core.ops import farthest_point_sample, square_distance
+
+    r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
+    config = r.config(meta=False, task="scenes")
+    train, _, _ = r.data(r.p.scenes, config)
+    torch.manual_seed(0)
+    points = _batch(train, 8)["source"]  # (8, N, 3)
+    radii = radius or list(config.learner.radius)
+    print(f"{points.shape[1]} points per frame, radii {radii}, neighbours {list(config.learner.nsample)}")
+    for level, (n, rad, k) in enumerate(zip(config.learner.npoint, radii, config.learner.nsample), 1):
+        idx = farthest_point_sample(points, n)  # (8, n)
+        centres = torch.gather(points, 1, idx.unsqueeze(-1).expand(-1, -1, 3))
+        hits = (square_distance(centres, points) < rad * rad).sum(-1).float()  # (8, n)
+        print(
+            f"set conv {level}: {n} centres, radius {rad:g}: points per ball median "
+            f"{hits.median():.0f}, {(hits >= k).float().mean():.0%} of balls hold the {k} neighbours"
+        )
+        points = centres
+
+
+def bounds(data_root: str) -> None:
+    from metareg.refine import kabsch
+
+    r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
+    config = r.config(meta=False, task="scenes")
+    _, val, _ = r.data(r.p.scenes, config)
+    torch.manual_seed(0)
+    zero, constant, rigid = [], [], []
+    for i in range(len(val)):
+        item = val[i]
+        p, flow = (item[k][item["mask"]].double().numpy() for k in ("source", "flow"))
+        zero.append(np.linalg.norm(flow, axis=1).mean())
+        constant.append(np.linalg.norm(flow - np.median(flow, axis=0), axis=1).mean())
+        R, t = kabsch(p, p + flow)
+        rigid.append(np.linalg.norm(p @ R.T + t - p - flow, axis=1).mean())
+    mean = lambda v: float(np.mean(v))  # noqa: E731
+    print(
+        f"{len(val)} validation scenes, {config.train.num_points} points: EPE of the zero flow "
+        f"{mean(zero):.4f}, the best constant flow {mean(constant):.4f}, the best rigid motion "
+        f"{mean(rigid):.4f}"
+    )
+
+
+def variant(data_root: str, steps: int, out: str, changes: list[str]) -> None:
+    import dataclasses
+
+    from metareg.engine.train import Trainer
+
+    r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
+    config = _changed_config(r, changes)
+    config = dataclasses.replace(config, train=dataclasses.replace(config.train, steps=steps))
+    train, val, _ = r.data(r.p.scenes, config)
+    # validated five times (val.csv) for a learning curve; a checkpoint at each
+    every = max(1, steps // 5)
+    trainer = Trainer(
+        config, train, out, val_set=val, val_every=every, ckpt_every=every, progress=False, val_limit=len(val)
+    )
+    trainer.fit()
+    model = trainer.model.eval()
+    b = _batch(val, len(val))
+    with torch.no_grad():
+        flow = model(b["source"], b["target"])["flow"]
+    valid = b["mask"].bool()
+    zero, icp_epe = _epe(torch.zeros_like(flow), b), _epe(icp(b["source"], b["target"], 50)[0], b)
+    length, true = flow.norm(dim=-1)[valid].mean(), b["flow"].norm(dim=-1)[valid].mean()
+    print(
+        f"{' '.join(changes) or 'unchanged'}, {steps} steps: validation EPE {_epe(flow, b):.4f}, "
+        f"zero flow {zero:.4f}, ICP {icp_epe:.4f}; predicted |flow| {length:.4f}, true {true:.4f}, "
+        f"cosine {F.cosine_similarity(flow, b['flow'], dim=-1)[valid].mean():.3f}",
+        flush=True,
+    )
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("check", choices=["fit", "predict"])
+    p.add_argument("check", choices=["fit", "predict", "occupancy", "bounds", "variant"])
+    p.add_argument("--radius", type=float, nargs=4, help="occupancy: radii of set conv 1-4")
     p.add_argument("--data-root", default="data")
     p.add_argument("--steps", type=int, default=150, help="fit: training steps (150)")
     p.add_argument("--checkpoint", help="predict: the scene model's checkpoint")
-    a = p.parse_args()
+    p.add_argument("--out", help="variant: the run folder")
+    p.add_argument("--resample", action="store_true", help="fit: new random points every step")
+    p.add_argument("changes", nargs="*", help="fit, variant: settings changed, section.field=value")
+    a = p.parse_intermixed_args()
     torch.set_num_threads(1)
     if a.check == "fit":
-        fit(a.data_root, a.steps)
+        fit(a.data_root, a.steps, a.changes, a.resample)
+    elif a.check == "bounds":
+        bounds(a.data_root)
+    elif a.check == "occupancy":
+        occupancy(a.data_root, a.radius)
+    elif a.check == "variant":
+        if not a.out:
+            p.error("variant needs --out")
+        variant(a.data_root, a.steps, a.out, a.changes)
     elif not a.checkpoint:
         p.error("predict needs --checkpoint")
     else:

@@ -437,22 +437,19 @@ def default_inlier_threshold(source: np.ndarray) -> float:
     return FRAME_RADIUS * INLIER_SHARE / normalisation(np.asarray(source, dtype=np.float64))[1]
 
 
-def _choose(candidates: list[dict], network_R: np.ndarray, margin: float = TIE_MARGIN) -> tuple[dict, int]:
-    """The polished start to keep, and how many other equally good fits lie elsewhere.
+def _choose(candidates: list[dict], network_R: np.ndarray, margin: float = TIE_MARGIN) -> dict:
+    """The polished start to keep.
 
     Fits whose robust cost is within ``margin`` (default :data:`TIE_MARGIN`) of the lowest are
     equally good: on a
     symmetric shape (a vase, a table) another pose fits the surfaces as well as the true one, and
     which of them scores lowest is decided by sampling noise. Among those, the one nearest to the
     network's estimate is kept: the network has learned which motions users' pairs have, which
-    the surfaces alone cannot tell. ``alternatives`` counts the equally good fits more than
-    ``DISTINCT_DEG`` away from the kept one (0: the pose is unambiguous).
+    the surfaces alone cannot tell (:func:`_alternatives` counts the other poses that fit as well).
     """
     lowest = min(c["robust_cost"] for c in candidates)
     tied = [c for c in candidates if c["robust_cost"] <= (1.0 + margin) * lowest]
-    chosen = min(tied, key=lambda c: rotation_angle_deg(c["R"].T @ network_R))  # ties: the first
-    alternatives = sum(rotation_angle_deg(c["R"].T @ chosen["R"]) > DISTINCT_DEG for c in tied)
-    return chosen, int(alternatives)
+    return min(tied, key=lambda c: rotation_angle_deg(c["R"].T @ network_R))  # ties: the first
 
 
 def _alternatives(candidates: list[dict], chosen: dict, margin: float = TIE_MARGIN) -> int:
@@ -553,7 +550,7 @@ def _rigid_mode(
         # The pose is chosen among the first three; the principal-axes fits only tell whether
         # other poses fit as well (on 480 pairs of the training categories, choosing among all
         # seven cost 8 points under crops and gained 2 under outliers: margin_study_120.md).
-        chosen, _ = _choose(candidates[:CHOICE_STARTS], R)
+        chosen = _choose(candidates[:CHOICE_STARTS], R)
         alternatives = _alternatives(candidates, chosen)
         fields["start"], R, t, its = chosen["start"], chosen["R"], chosen["t"], chosen["its"]
         fields["candidates"] = [

@@ -396,15 +396,15 @@ def test_choose_keeps_the_equal_fit_nearest_the_network():
         {"start": "principal axes 2", "robust_cost": 0.098, "R": flip},
         {"start": "identity", "robust_cost": 0.600, "R": np.eye(3)},
     ]
-    chosen, alternatives = reg._choose(cands, np.eye(3))
-    assert chosen["start"] == "network" and alternatives == 1
+    chosen = reg._choose(cands, np.eye(3))
+    assert chosen["start"] == "network" and reg._alternatives(cands, chosen) == 1
     # A clearly better fit elsewhere wins: the network's estimate only breaks ties.
     cands[1]["robust_cost"] = 0.05
-    chosen, alternatives = reg._choose(cands, np.eye(3))
-    assert chosen["start"] == "principal axes 2" and alternatives == 0
+    chosen = reg._choose(cands, np.eye(3))
+    assert chosen["start"] == "principal axes 2" and reg._alternatives(cands, chosen) == 0
     # register chooses among its first three starts only; a better fit among the principal-axes
     # starts is counted as another pose that fits as well, a worse one is not.
-    kept, _ = reg._choose([cands[0], cands[2]], np.eye(3))
+    kept = reg._choose([cands[0], cands[2]], np.eye(3))
     assert kept["start"] == "network" and reg._alternatives(cands, kept) == 1
     cands[1]["robust_cost"] = 0.2
     assert reg._alternatives(cands, kept) == 0
