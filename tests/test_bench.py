@@ -157,3 +157,14 @@ def test_cpu_preset_floor_ratio_is_its_step_over_its_flops_at_the_best_rate():
     assert "cpu_train_floor_ratio" not in bench.run_benchmark(
         "tiny", reps=1, naive=False, kitti=False, throughput_preset="tiny", log=lambda *_: None
     )
+
+
+def test_matmul_side_stops_growing_where_a_matmul_is_slow(monkeypatch):
+    from metareg.bench import machine
+
+    cpu = torch.device("cpu")
+    seconds = {256: 0.001, 512: 0.2, 1024: 1.6, 2048: 13.0}  # a dtype without fast kernels
+    monkeypatch.setattr(machine, "_timed", lambda fn, device: seconds[fn.__defaults__[0].shape[0]])
+    assert machine.matmul_side(cpu) == 512
+    monkeypatch.setattr(machine, "_timed", lambda fn, device: 0.0)  # fast: up to the largest side
+    assert machine.matmul_side(cpu) == 2048

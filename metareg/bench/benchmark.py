@@ -14,7 +14,7 @@ import torch
 from ..core.config import preset
 from ..engine.train import make_optimizer
 from .kitti import KITTI_LEARNER, KITTI_POINTS, kitti_inference
-from .machine import _rates, describe_device, machine_floor, matmul_rate
+from .machine import _rates, describe_device, machine_floor, matmul_rate, matmul_side
 from .shares import step_shares
 from .steps import count_flops, time_inference, time_train_steps
 from .workload import _train_step, build_model, synthetic_pair
@@ -61,7 +61,10 @@ def run_benchmark(
     if bf16:
         # Under bf16 autocast the matmuls run in bfloat16: their floor is the bfloat16 rate
         # (on a CPU with AMX about 6x the float32 one).
-        result["matmul_samples_bf16"] = matmul_rate(dev, torch.bfloat16, floor_reps)
+        result["matmul_size_bf16"] = matmul_side(dev, torch.bfloat16)
+        result["matmul_samples_bf16"] = matmul_rate(
+            dev, torch.bfloat16, floor_reps, result["matmul_size_bf16"]
+        )
 
     log(f"[bench] training steps at '{preset_name}' ({N} points, batch {B}): {', '.join(variants)}")
     train = time_train_steps(config, variants, dev, reps=reps, bf16=bf16, compile_mlps=compile_mlps)
@@ -72,7 +75,9 @@ def run_benchmark(
     result["matmul_samples"] += matmul_rate(dev, torch.float32, floor_reps)
     result["matmul_gflops"], result["matmul_gflops_best"] = _rates(result["matmul_samples"])
     if bf16:
-        result["matmul_samples_bf16"] += matmul_rate(dev, torch.bfloat16, floor_reps)
+        result["matmul_samples_bf16"] += matmul_rate(
+            dev, torch.bfloat16, floor_reps, result["matmul_size_bf16"]
+        )
         bf16_rates = _rates(result["matmul_samples_bf16"])
         result["matmul_gflops_bf16"], result["matmul_gflops_bf16_best"] = bf16_rates
     best, median = (

@@ -33,13 +33,34 @@ def describe_device(device: torch.device) -> str:
 
 
 def _matmul_size(device: torch.device) -> int:
-    """Side of the square matmuls that measure the rate: large enough to reach the peak."""
+    """Largest side of the square matmuls that measure the rate: large enough to reach the peak."""
     return 2048 if device.type == "cpu" else 8192
 
 
-def matmul_rate(device: torch.device, dtype: torch.dtype = torch.float32, reps: int = 10) -> list[float]:
-    """Square-matmul throughput in GFLOP/s, one sample per repetition."""
-    n = _matmul_size(device)
+#: A measuring matmul stops growing once one takes this long: at that size the rate has settled.
+SETTLED_SECONDS = 0.05
+
+
+def matmul_side(device: torch.device, dtype: torch.dtype = torch.float32) -> int:
+    """Side of the measuring matmuls: doubled from 256 up to :func:`_matmul_size` until one matmul
+    takes :data:`SETTLED_SECONDS`. Why: where a dtype has no fast kernel (bfloat16 on a CPU
+    without AVX-512-BF16 or AMX runs at about 1 GFLOP/s) one 2048-side matmul takes 17 s and a
+    benchmark's 20 of them several minutes, while at 512 the rate is the same within 30 %."""
+    n, largest = 256, _matmul_size(device)
+    while n < largest:
+        a = torch.randn(n, n, device=device, dtype=dtype)
+        if _timed(lambda a=a: a @ a, device) >= SETTLED_SECONDS:
+            break
+        n *= 2
+    return n
+
+
+def matmul_rate(
+    device: torch.device, dtype: torch.dtype = torch.float32, reps: int = 10, side: int | None = None
+) -> list[float]:
+    """Square-matmul throughput in GFLOP/s, one sample per repetition (side: default
+    :func:`matmul_side`)."""
+    n = side or matmul_side(device, dtype)
     a = torch.randn(n, n, device=device, dtype=dtype)
     b = torch.randn(n, n, device=device, dtype=dtype)
     for _ in range(2):
@@ -54,11 +75,12 @@ def machine_floor(device: torch.device, reps: int = 10) -> dict:
     dst = torch.empty_like(src)
     dst.copy_(src)
     cp = [_timed(lambda: dst.copy_(src), device) for _ in range(reps)]
+    side = matmul_side(device, torch.float32)
     return {
-        "matmul_samples": matmul_rate(device, torch.float32, reps),
+        "matmul_samples": matmul_rate(device, torch.float32, reps, side),
         "membw_gbs": 2 * src.numel() * 4 / statistics.median(cp) / 1e9,
         "membw_gbs_best": 2 * src.numel() * 4 / min(cp) / 1e9,
-        "matmul_size": _matmul_size(device),
+        "matmul_size": side,
     }
 
 
