@@ -5,6 +5,8 @@
         --checkpoint /work/runs/long/long/flyingshapes3d/f3d/checkpoint.pt
     python benchmarks/scene_diagnosis.py occupancy --data-root /work/data [--radius 1.5 3 6 12]
     python benchmarks/scene_diagnosis.py bounds --data-root /work/data
+    python benchmarks/scene_diagnosis.py curves --out results/long/scene_diagnosis/curves.png \
+        paper=results/long/runs/flyingshapes3d_f3d r15=results/long/scene_diagnosis/r15
     python benchmarks/scene_diagnosis.py variant --data-root /work/data --steps 300 \
         --out /work/runs/scene_variants/no_cycle loss.cycle_weight=0
 
@@ -27,6 +29,9 @@ holding only its centre gives the set conv no geometry to describe.
 zero flow, of the best constant flow (the per-axis median of the true flow) and of the best
 rigid motion (least-squares fit to the true flow), each over the valid points. A model that
 only finds the scene's dominant motion reaches the middle number.
+
+``curves``: the training EPE (means over 50 steps) and validation EPE of scene runs
+(``NAME=FOLDER``, each holding train.csv and val.csv) against the step, in one picture.
 
 ``variant``: a fresh F3D of the `long` scene configuration with some settings changed
 (``section.field=value``, YAML values) trained on the whole training split for ``--steps`` with
@@ -199,20 +204,72 @@ def variant(data_root: str, steps: int, out: str, changes: list[str]) -> None:
     )
 
 
+def curves(out: str, runs: list[str]) -> None:
+    import csv
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for item in runs:
+        name, _, folder = item.partition("=")
+        if not folder:
+            raise SystemExit(f"curves: '{item}' is not NAME=FOLDER.")
+        rows = list(csv.DictReader((Path(folder) / "train.csv").open()))
+        steps, epe = [int(r["step"]) for r in rows], [float(r["epe"]) for r in rows]
+        w = 5  # rows are 10 steps apart: 50-step means
+        means = [sum(epe[i : i + w]) / len(epe[i : i + w]) for i in range(0, len(epe), w)]
+        (line,) = ax.plot(
+            steps[w - 1 :: w][: len(means)], means[: len(steps[w - 1 :: w])], label=f"{name}: training"
+        )
+        val = Path(folder) / "val.csv"
+        if val.exists():
+            v = list(csv.DictReader(val.open()))
+            ax.plot(
+                [int(r["step"]) for r in v],
+                [float(r["epe"]) for r in v],
+                "o",
+                color=line.get_color(),
+                label=f"{name}: validation",
+            )
+    # measured by `bounds` and the ICP of `variant` on the 20 validation scenes at 2048 points
+    ax.axhline(0.609, ls="--", color="grey", lw=1)
+    ax.text(ax.get_xlim()[0], 0.609, " zero flow, validation 0.609", va="bottom", fontsize=8)
+    ax.axhline(0.336, ls=":", color="grey", lw=1)
+    ax.text(ax.get_xlim()[0], 0.336, " ICP, validation 0.336", va="bottom", fontsize=8)
+    ax.set_xlabel("step (batch 16, 2048 points per frame)")
+    ax.set_ylabel("EPE (m)")
+    ax.set_title("FlyingShapes3D, F3D of the long preset and its variants")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("check", choices=["fit", "predict", "occupancy", "bounds", "variant"])
+    p.add_argument("check", choices=["fit", "predict", "occupancy", "bounds", "curves", "variant"])
     p.add_argument("--radius", type=float, nargs=4, help="occupancy: radii of set conv 1-4")
     p.add_argument("--data-root", default="data")
     p.add_argument("--steps", type=int, default=150, help="fit: training steps (150)")
     p.add_argument("--checkpoint", help="predict: the scene model's checkpoint")
-    p.add_argument("--out", help="variant: the run folder")
+    p.add_argument("--out", help="variant: the run folder; curves: the picture")
     p.add_argument("--resample", action="store_true", help="fit: new random points every step")
-    p.add_argument("changes", nargs="*", help="fit, variant: settings changed, section.field=value")
+    p.add_argument(
+        "changes", nargs="*", help="fit, variant: settings changed, section.field=value; curves: NAME=FOLDER"
+    )
     a = p.parse_intermixed_args()
     torch.set_num_threads(1)
     if a.check == "fit":
         fit(a.data_root, a.steps, a.changes, a.resample)
+    elif a.check == "curves":
+        if not a.out:
+            p.error("curves needs --out")
+        curves(a.out, a.changes)
     elif a.check == "bounds":
         bounds(a.data_root)
     elif a.check == "occupancy":
