@@ -39,15 +39,15 @@ class ReproductionPreset:
 #: the 64 set-conv-2 centres of frame 2 (the cpu preset's 16 nearest miss most of a large motion).
 LONG_SHAPES = {"learner": {"fe_nsample": 64}}
 
-#: The `long` preset's scene-flow models see FlyingShapes3D at the paper's 2048 points per frame: at
-#: 512 the point spacing (0.47 m) equals the median flow (0.45 m), so the flow is below what a
-#: frame-2 sampling resolves (results/study/README.md). Set-conv centres x2. Radii 1.5 / 3 / 6 / 12 m,
-#: three times the paper's: with the paper's 0.5 / 1 / 2 / 4 the median ball of set conv 1-4 holds
-#: 2 / 2 / 1 / 1 of these sparse scenes' points (FlyingThings3D is denser clutter), with these 16 / 15
-#: / 11 / 8 (`benchmarks/scene_diagnosis.py occupancy`). The flow embedding over 64 frame-2 centres,
-#: as for the shapes. The paper's configuration stayed at the zero flow for 770 steps; this one was
-#: the only variant tried to leave it (validation EPE 0.565 at step 900 against the zero flow's
-#: 0.609; results/long/README.md).
+#: The `long` preset's scene-flow models see FlyingShapes3D at the paper's 2048 points per frame: at 512
+#: the point spacing (0.47 m) equals the median flow (0.45 m), so the flow is below what a frame-2 sampling
+#: resolves (results/study/README.md). Set-conv centres x2. Radii 1.5 / 3 / 6 / 12 m, three times the
+#: paper's: with the paper's 0.5 / 1 / 2 / 4 the median ball of set conv 1-4 holds 2 / 2 / 1 / 1 of these
+#: sparse scenes' points (those radii were chosen for FlyingThings3D), with these 16 / 15 / 11 / 8
+#: (`benchmarks/scene_diagnosis.py occupancy`). The flow embedding over 64 frame-2 centres, as for the
+#: shapes. The paper's configuration stayed at the zero flow for 770 steps; this one was the only variant
+#: tried to leave it (validation EPE 0.565 at step 900 against the zero flow's 0.609;
+#: results/long/README.md).
 LONG_SCENES = {
     "learner": {"npoint": [512, 128, 32, 8], "radius": [1.5, 3.0, 6.0, 12.0], "fe_nsample": 64},
     "train": {"num_points": 2048},
