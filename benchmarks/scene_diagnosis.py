@@ -65,6 +65,20 @@ def _epe(flow, batch) -> float:
     return float(flow_metrics(flow, batch["flow"], batch.get("mask"))["epe"].mean())
 
 
+def _report(model, b: dict) -> str:
+    """A model on a batch of scenes: the length of its flow and its cosine with the truth (valid
+    points), and its EPE beside the zero flow's and the project's ICP's."""
+    flow = model(b["source"], b["target"])["flow"]
+    valid = b["mask"].bool()
+    cosine = F.cosine_similarity(flow, b["flow"], dim=-1)[valid].mean()
+    return (
+        f"{len(flow)} validation scenes: predicted |flow| {flow.norm(dim=-1)[valid].mean():.4f}, "
+        f"true {b['flow'].norm(dim=-1)[valid].mean():.4f}, cosine {cosine:.3f}; EPE: model "
+        f"{_epe(flow, b):.4f}, zero flow {_epe(torch.zeros_like(flow), b):.4f}, "
+        f"ICP {_epe(icp(b['source'], b['target'], 50)[0], b):.4f}"
+    )
+
+
 def _changed_config(r: Reproduction, changes: list[str]):
     """The `long` scene F3D configuration with ``section.field=value`` changes (YAML values)."""
     import yaml
@@ -75,9 +89,10 @@ def _changed_config(r: Reproduction, changes: list[str]):
     for change in changes:
         key, _, value = change.partition("=")
         section, _, name = key.partition(".")
-        if not value or section not in base or name not in base[section]:
-            raise SystemExit(f"'{change}' is not section.field=value of the configuration.")
-        base[section][name] = yaml.safe_load(value)
+        if not (value and name):
+            raise SystemExit(f"'{change}' is not section.field=value.")
+        # config_from_dict rejects, by name, a section or field the configuration does not have
+        base.setdefault(section, {})[name] = yaml.safe_load(value)
     return config_from_dict(base)
 
 
@@ -114,24 +129,12 @@ def predict(data_root: str, checkpoint: str) -> None:
     model.eval()
     r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
     _, val, _ = r.data(r.p.scenes, model.config)
-    b = _batch(val, 8)
-    flow = model(b["source"], b["target"])["flow"]
-    icp_flow = icp(b["source"], b["target"], 50)[0]
-    valid = b["mask"].bool()
-    print(
-        f"8 validation scenes: predicted |flow| {flow.norm(dim=-1)[valid].mean():.4f}, "
-        f"true {b['flow'].norm(dim=-1)[valid].mean():.4f}; "
-        f"cosine(predicted, true) {F.cosine_similarity(flow, b['flow'], dim=-1)[valid].mean():.3f}"
-    )
-    print(
-        f"EPE: model {_epe(flow, b):.4f}, zero flow {_epe(torch.zeros_like(flow), b):.4f}, "
-        f"ICP {_epe(icp_flow, b):.4f}"
-    )
+    print(_report(model, _batch(val, 8)), flush=True)
 
 
 @torch.no_grad()
 def occupancy(data_root: str, radius: list[float] | None) -> None:
-    from metareg.core.ops import farthest_point_sample, square_distance
+    from metareg.core.ops import farthest_point_sample, group, square_distance
 
     r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
     config = r.config(meta=False, task="scenes")
@@ -141,8 +144,7 @@ def occupancy(data_root: str, radius: list[float] | None) -> None:
     radii = radius or list(config.learner.radius)
     print(f"{points.shape[1]} points per frame, radii {radii}, neighbours {list(config.learner.nsample)}")
     for level, (n, rad, k) in enumerate(zip(config.learner.npoint, radii, config.learner.nsample), 1):
-        idx = farthest_point_sample(points, n)  # (8, n)
-        centres = torch.gather(points, 1, idx.unsqueeze(-1).expand(-1, -1, 3))
+        centres = group(points, farthest_point_sample(points, n))  # (8, n, 3)
         hits = (square_distance(centres, points) < rad * rad).sum(-1).float()  # (8, n)
         print(
             f"set conv {level}: {n} centres, radius {rad:g}: points per ball median "
@@ -189,19 +191,9 @@ def variant(data_root: str, steps: int, out: str, changes: list[str]) -> None:
         config, train, out, val_set=val, val_every=every, ckpt_every=every, progress=False, val_limit=len(val)
     )
     trainer.fit()
-    model = trainer.model.eval()
-    b = _batch(val, len(val))
     with torch.no_grad():
-        flow = model(b["source"], b["target"])["flow"]
-    valid = b["mask"].bool()
-    zero, icp_epe = _epe(torch.zeros_like(flow), b), _epe(icp(b["source"], b["target"], 50)[0], b)
-    length, true = flow.norm(dim=-1)[valid].mean(), b["flow"].norm(dim=-1)[valid].mean()
-    print(
-        f"{' '.join(changes) or 'unchanged'}, {steps} steps: validation EPE {_epe(flow, b):.4f}, "
-        f"zero flow {zero:.4f}, ICP {icp_epe:.4f}; predicted |flow| {length:.4f}, true {true:.4f}, "
-        f"cosine {F.cosine_similarity(flow, b['flow'], dim=-1)[valid].mean():.3f}",
-        flush=True,
-    )
+        report = _report(trainer.model.eval(), _batch(val, len(val)))
+    print(f"{' '.join(changes) or 'unchanged'}, {steps} steps: {report}", flush=True)
 
 
 def curves(out: str, runs: list[str]) -> None:

@@ -72,7 +72,7 @@ def run_benchmark(
     # vary 4x (68-313 GFLOP/s seen within a minute on 2 vCPUs), so the floor is the best rate
     # seen, what the hardware does when nothing interferes; the median is reported next to it.
     log("[bench] machine floor again (matmul)")
-    result["matmul_samples"] += matmul_rate(dev, torch.float32, floor_reps)
+    result["matmul_samples"] += matmul_rate(dev, torch.float32, floor_reps, result["matmul_size"])
     result["matmul_gflops"], result["matmul_gflops_best"] = _rates(result["matmul_samples"])
     if bf16:
         result["matmul_samples_bf16"] += matmul_rate(
