@@ -67,3 +67,27 @@ def test_neural_prior_fits_each_pair_without_training_data():
     after = chamfer_distance(s + flow, moved)
     assert (after < 0.5 * before).all(), (before, after)
     assert torch.equal(flow, neural_prior(s, moved, iterations=80, hidden=64, layers=4))  # seeded
+
+
+def test_zero_flow_scores_the_mean_length_of_the_true_flow_over_valid_points(tmp_path):
+    """Tables 4 and 5's floor: the zero flow's EPE is, per scene, the mean |flow| of the valid
+    (non-occluded) points, then averaged over scenes; computed here by hand from the files."""
+    from metareg.core.baselines import zero_flow_predictor
+    from metareg.data import FlyingThings3DNpz
+    from metareg.engine.evaluate import evaluate
+
+    g = np.random.default_rng(3)
+    expected = []
+    for i in range(3):
+        n = 2048
+        p1 = g.normal(size=(n, 3)).astype(np.float32)
+        flow = g.normal(size=(n, 3)).astype(np.float32) * (i + 1)
+        valid = g.random(n) > 0.3
+        z = {"points1": p1, "points2": p1 + flow, "color1": g.random((n, 3)).astype(np.float32)}
+        z.update(color2=z["color1"], flow=flow, valid_mask1=valid)
+        np.savez(tmp_path / f"TEST_A_000{i}_left_0006-0.npz", **z)
+        expected.append(np.linalg.norm(flow[valid], axis=1).mean())
+    cfg = config_from_dict({"preset": "tiny", "train": {"num_points": 2048}})
+    result = evaluate(zero_flow_predictor(), FlyingThings3DNpz(tmp_path, "test"), cfg, batch_size=2)
+    assert result["num_samples"] == 3
+    assert result["epe"] == pytest.approx(float(np.mean(expected)), rel=1e-5)

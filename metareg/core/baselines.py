@@ -15,6 +15,8 @@ and centre counts from the same :class:`LearnerConfig`, so that only the mixing 
 
 Training-free predictors (a batch dict -> (B, N, 3) flow):
 
+* :func:`zero_flow_predictor` the flow 0 everywhere: the floor any scene-flow model must clear
+  (its EPE is the mean length of the true flow).
 * :func:`icp` point-to-point ICP from the identity; flow = T(x) - x.
 * :func:`neural_prior` a Neural-Scene-Flow-Prior-style per-pair optimisation: a small MLP
   fitted to each pair by Chamfer(S + f(S), G) plus a backward MLP and cycle term; no training
@@ -32,7 +34,15 @@ from .layers import FeaturePropagation, SetConv, SetUpConv, SharedMLP, Theta2
 from .losses import chamfer_distance
 from .metrics import fit_rigid
 
-__all__ = ["EarlyMixture", "LateMixture", "icp", "icp_predictor", "neural_prior", "neural_prior_predictor"]
+__all__ = [
+    "EarlyMixture",
+    "LateMixture",
+    "zero_flow_predictor",
+    "icp",
+    "icp_predictor",
+    "neural_prior",
+    "neural_prior_predictor",
+]
 
 
 class _MixtureBase(nn.Module):
@@ -165,6 +175,11 @@ def icp(
         R, t = fit_rigid(source, ops.group(target, idx))
         moved = source @ R.transpose(1, 2) + t.unsqueeze(1)
     return moved - source, R, t
+
+
+def zero_flow_predictor():
+    """The zero flow as a predictor for :func:`metareg.engine.evaluate.evaluate`: (B, N, 3) zeros."""
+    return lambda batch: torch.zeros_like(batch["source"])
 
 
 def icp_predictor(max_iterations: int = 50, tolerance: float = 1e-5):

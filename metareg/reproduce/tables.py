@@ -129,11 +129,13 @@ def _scene_models(r: Reproduction):
 
 
 def _table4(r: Reproduction, started):
-    from ..core.baselines import icp_predictor, neural_prior_predictor
+    from ..core.baselines import icp_predictor, neural_prior_predictor, zero_flow_predictor
 
     ds, models = _scene_models(r)
     cfg = models["F3D"][0]
-    rows = {"ICP": r.evaluate(icp_predictor(), ds, cfg)}
+    # the zero flow: what a model that learned nothing scores (the mean length of the true flow)
+    rows = {"zero flow (beyond the paper)": r.evaluate(zero_flow_predictor(), ds, cfg)}
+    rows["ICP"] = r.evaluate(icp_predictor(), ds, cfg)
     for name, (c, m) in models.items():
         rows[name] = r.evaluate(model_predictor(m), ds, c)
     rows["NSFP-style prior (beyond the paper)"] = r.evaluate(
@@ -164,10 +166,13 @@ def _table5(r: Reproduction, started):
     ds_train, models = _scene_models(r)
     ds = r.p.lidar
     n = r.p.kitti_points
-    rows = {}
-    from ..core.baselines import icp_predictor
+    from ..core.baselines import icp_predictor, zero_flow_predictor
 
-    rows["ICP"] = r.evaluate(icp_predictor(), ds, kitti_config(models["F3D"][0], n), num_points=n, batch=1)
+    kcfg = kitti_config(models["F3D"][0], n)
+    rows = {
+        "zero flow (beyond the paper)": r.evaluate(zero_flow_predictor(), ds, kcfg, num_points=n, batch=1)
+    }
+    rows["ICP"] = r.evaluate(icp_predictor(), ds, kcfg, num_points=n, batch=1)
     for name in ("F3D", "ours"):
         cfg, model = models[name]
         kcfg = kitti_config(cfg, n)
