@@ -32,7 +32,8 @@ sees the two clouds can tell them apart.
 Studies on pairs of the *training* categories (never the test pairs), for choosing register's
 settings: ``--margin-study`` (the tie margin and the number of polish starts) and
 ``--iterations-study`` (at most how many network applications, their tolerance, and the ICP
-tolerances of the polish).
+tolerances of the polish); ``--start-study`` (how far the kept start is from the best start an
+oracle would pick).
 """
 
 from __future__ import annotations
@@ -295,6 +296,41 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
                 f"| {LABEL[cond]} | {name} | {100 * (e < 2).mean():.0f} % | {100 * (e < 5).mean():.0f} % |"
             )
         print("\n".join(lines[-len(rules) :]), flush=True)
+    return "\n".join(lines) + "\n"
+
+
+def start_study(pairs: int, checkpoint: Path, conditions) -> str:
+    """Where register's misses come from, on pairs of the *training* categories (never the test
+    pairs): the share under 2 and 5 degrees of the network's own estimate, of the kept start
+    (before the final polish, ``register``'s rule) and of the best of the starts had one known
+    the truth (an oracle: among the three starts register chooses from, and among all seven).
+    A gap between the kept start and the oracle is the choice rule's; what the oracle misses no
+    rule among these starts can reach (the polish did not converge to the truth from any of them)."""
+    model, _ = load_model(checkpoint)
+    lines = [
+        "| condition | network + iterations: < 2 / < 5 deg | kept start | oracle, 3 starts "
+        "| oracle, 7 starts |",
+        "|---|---|---|---|---|",
+    ]
+    for cond in conditions:
+        err = {"net": [], "kept": [], "three": [], "seven": []}
+        for i in range(pairs):
+            src, tgt, R, t = make_pair(i, cond, split="train")
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                r = register(src, tgt, model=model, rigid=True)
+            per_start = [rotation_angle_deg(c["R"].T @ R) for c in r.candidates]
+            kept = next(e for c, e in zip(r.candidates, per_start) if c["start"] == r.start)
+            err["net"].append(rotation_angle_deg(r.network_R.T @ R))
+            err["kept"].append(kept)
+            err["three"].append(min(per_start[:3]))
+            err["seven"].append(min(per_start))
+        cells = [
+            f"{100 * (np.array(e) < 2).mean():.0f} / {100 * (np.array(e) < 5).mean():.0f} %"
+            for e in err.values()
+        ]
+        lines.append(f"| {LABEL[cond]} | " + " | ".join(cells) + " |")
+        print(lines[-1], flush=True)
     return "\n".join(lines) + "\n"
 
 
@@ -562,6 +598,12 @@ def main() -> None:
         help="instead: register's network iterations and ICP tolerances on pairs of the training "
         "categories (iterations_study)",
     )
+    p.add_argument(
+        "--start-study",
+        action="store_true",
+        help="instead: the kept start against the best start known from the truth, on pairs of "
+        "the training categories (start_study)",
+    )
     p.add_argument("--out", type=Path, help="folder for benchmark.md and benchmark.json")
     a = p.parse_args()
     if a.threads:
@@ -574,7 +616,12 @@ def main() -> None:
             a.out.mkdir(parents=True, exist_ok=True)
             (a.out / "big_scan.json").write_text(json.dumps(big, indent=1))
         return
-    for name, study in (("iterations_study", iterations_study), ("margin_study", margin_study)):
+    studies = (
+        ("iterations_study", iterations_study),
+        ("margin_study", margin_study),
+        ("start_study", start_study),
+    )
+    for name, study in studies:
         if getattr(a, name):
             text = study(a.pairs, a.checkpoint, a.conditions)
             if a.out:

@@ -45,6 +45,17 @@ def test_iterations_study_reports_each_setting_and_restores_the_polish(tiny_mode
     assert (reg.SELECT_TOLERANCE, reg.POLISH_TOLERANCE) == kept
 
 
+def test_start_study_oracles_bound_the_kept_start(tiny_model):
+    """The kept start is one of the three register chooses from, and those are among the seven:
+    each oracle can only do as well or better, under 2 and under 5 degrees."""
+    text = registration.start_study(2, tiny_model, ["clean"])
+    [row] = [line for line in text.splitlines() if line.startswith("| clean")]
+    shares = [[float(v) for v in cell.strip(" %").split(" / ")] for cell in row.split("|")[2:6]]
+    _, kept, three, seven = shares
+    assert all(k <= a <= b for k, a, b in zip(kept, three, seven))
+    assert all(0 <= v <= 100 for cell in shares for v in cell)
+
+
 @pytest.fixture
 def tiny_model(tmp_path):
     import torch
