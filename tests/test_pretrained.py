@@ -30,9 +30,11 @@ def test_register_defaults_exist():
     assert DEFAULT_CHECKPOINT.is_file() and PAPER_CHECKPOINT.is_file()
 
 
-def test_long_reproduction_reuses_the_shipped_table2_models(tmp_path):
+def test_long_reproduction_reuses_the_shipped_table2_and_table4_models(tmp_path):
     # With an empty runs folder, reproduce --preset long takes the shipped seed-0 models instead of
     # training (their configuration equals the preset's).
     r = Reproduction("long", runs=tmp_path / "runs", data_root=tmp_path / "data")
     for run, meta in (("f3d", False), ("meta_v128", True)):
         assert r.shipped_model(run, r.p.shapes, r.config(meta=meta)) is not None, run
+        # and Table 4's scene models, trained with the preset's scene configuration
+        assert r.shipped_model(run, r.p.scenes, r.config(meta=meta, task="scenes")) is not None, run
