@@ -145,6 +145,18 @@ def real_pair(mesh, index: int, num_points: int = 2048):
     return src, tgt @ R.T + t, R, t
 
 
+def _quiet_register(src, tgt, model, **kwargs):
+    """``register(rigid=True)`` with its warnings silenced (the studies score the result themselves)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return register(src, tgt, model=model, rigid=True, **kwargs)
+
+
+def _kept_candidate(r) -> int:
+    """Index in ``r.candidates`` of the start ``register`` kept."""
+    return next(i for i, c in enumerate(r.candidates) if c["start"] == r.start)
+
+
 def real_benchmark(poses: int, checkpoint: Path) -> dict:
     model, _ = load_model(checkpoint)
     out = {}
@@ -152,10 +164,8 @@ def real_benchmark(poses: int, checkpoint: Path) -> dict:
         rows = []
         for i in range(poses):
             src, tgt, R, t = real_pair(mesh, i)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                r = register(src, tgt, model=model, rigid=True)
-                net = register(src, tgt, model=model, rigid=True, refine="none")
+            r = _quiet_register(src, tgt, model)
+            net = _quiet_register(src, tgt, model, refine="none")
             R_icp, _ = _icp(src, tgt)
             cost = _robust_cost(src, tgt)
             rows.append(
@@ -279,9 +289,7 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
         three_tied = []  # the same three starts, register's tie rule (at its TIE_MARGIN, 0.1)
         for i in range(pairs):
             src, tgt, R, t = make_pair(i, cond, split="train")
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                r = register(src, tgt, model=model, rigid=True)
+            r = _quiet_register(src, tgt, model)
             for m in margins:
                 chosen = reg._choose(r.candidates, r.network_R, margin=m)
                 errors[m].append(rotation_angle_deg(chosen["R"].T @ R))
@@ -316,13 +324,10 @@ def start_study(pairs: int, checkpoint: Path, conditions) -> str:
         err = {"net": [], "kept": [], "three": [], "seven": []}
         for i in range(pairs):
             src, tgt, R, t = make_pair(i, cond, split="train")
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                r = register(src, tgt, model=model, rigid=True)
+            r = _quiet_register(src, tgt, model)
             per_start = [rotation_angle_deg(c["R"].T @ R) for c in r.candidates]
-            kept = next(e for c, e in zip(r.candidates, per_start) if c["start"] == r.start)
             err["net"].append(rotation_angle_deg(r.network_R.T @ R))
-            err["kept"].append(kept)
+            err["kept"].append(per_start[_kept_candidate(r)])
             err["three"].append(min(per_start[:3]))
             err["seven"].append(min(per_start))
         cells = [
@@ -362,16 +367,12 @@ def iterations_study(
                 errors, used, icp_used, seconds = [], [], [], []
                 for src, tgt, R, _ in made:
                     start = time.perf_counter()
-                    with warnings.catch_warnings():
-                        warnings.simplefilter("ignore")
-                        r = register(
-                            src, tgt, model=model, rigid=True, iterations=iterations, tolerance_deg=tolerance
-                        )
+                    r = _quiet_register(src, tgt, model, iterations=iterations, tolerance_deg=tolerance)
                     seconds.append(time.perf_counter() - start)
                     errors.append(rotation_angle_deg(r.R.T @ R))
                     used.append(r.iterations)
                     # The kept start's count includes its brief polish, already among the candidates'.
-                    kept_brief = next(c["icp_iterations"] for c in r.candidates if c["start"] == r.start)
+                    kept_brief = r.candidates[_kept_candidate(r)]["icp_iterations"]
                     brief = sum(c["icp_iterations"] for c in r.candidates)
                     icp_used.append(brief + r.icp_iterations - kept_brief)
                 e = np.array(errors)
