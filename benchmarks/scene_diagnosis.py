@@ -5,6 +5,8 @@
         --checkpoint /work/runs/long/long/flyingshapes3d/f3d/checkpoint.pt
     python benchmarks/scene_diagnosis.py occupancy --data-root /work/data [--radius 1.5 3 6 12]
     python benchmarks/scene_diagnosis.py bounds --data-root /work/data
+    python benchmarks/scene_diagnosis.py pairs --data-root /work/data \
+        --checkpoint metareg/pretrained/long/flyingshapes3d/meta_v128.pt
     python benchmarks/scene_diagnosis.py curves --out results/long/scene_diagnosis/curves.png \
         paper=results/long/runs/flyingshapes3d_f3d r15=results/long/scene_diagnosis/r15
     python benchmarks/scene_diagnosis.py variant --data-root /work/data --steps 300 \
@@ -29,6 +31,12 @@ holding only its centre gives the set conv no geometry to describe.
 zero flow, of the best constant flow (the per-axis median of the true flow) and of the best
 rigid motion (least-squares fit to the true flow), each over the valid points. A model that
 only finds the scene's dominant motion reaches the middle number.
+
+``pairs``: a trained checkpoint on 16 validation scenes in one batch, in training mode (batch
+statistics): for the input of every batch norm of the learner, each pair's spread over its
+points (min / median / max over the pairs) and the share of the variance that lies between the
+pairs. With per-pair weights (ours) one pair can scale its activations far above the others';
+the shared statistics are then its own and the other pairs' features shrink towards a constant.
 
 ``curves``: the training EPE (means over 50 steps) and validation EPE of scene runs
 (``NAME=FOLDER``, each holding train.csv and val.csv) against the step, in one picture.
@@ -153,6 +161,41 @@ def occupancy(data_root: str, radius: list[float] | None) -> None:
         points = centres
 
 
+@torch.no_grad()
+def pairs(data_root: str, checkpoint: str, count: int = 16) -> None:
+    model, _ = load_model(checkpoint)
+    r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
+    _, val, _ = r.data(r.p.scenes, model.config)
+    torch.manual_seed(0)
+    b = _batch(val, count)
+    seen: dict[str, tuple[torch.Tensor, float]] = {}
+
+    def probe(name):
+        def hook(module, inputs, output):
+            if name in seen:  # the first call only: frame 1 of the set convs
+                return
+            x = inputs[0].reshape(count, -1, inputs[0].shape[-1])  # (P, C), pairs first -> (B, n, C)
+            within = x.var(dim=1).mean(dim=0)  # (C,) variance over each pair's points, averaged
+            between = x.mean(dim=1).var(dim=0)  # (C,) variance of the pairs' means
+            seen[name] = (x.std(dim=1).mean(dim=-1), float((between / (between + within)).mean()))
+
+        return hook
+
+    for name, module in model.learner.named_modules():
+        if isinstance(module, torch.nn.BatchNorm1d):
+            module.register_forward_hook(probe(name))
+    flow = model.train()(b["source"], b["target"])["flow"]
+    valid = b["mask"].bool()
+    print(f"{checkpoint}, {count} validation scenes, training mode; spread of each pair's batch-norm input:")
+    for name, (std, share) in seen.items():
+        print(
+            f"  {name:18s} min {std.min():8.4f} median {std.median():8.4f} max {std.max():8.4f} "
+            f"(max / median {std.max() / std.median():7.1f}); between pairs {share:.0%} of the variance"
+        )
+    lengths = ", ".join(f"{flow[i].norm(dim=-1)[valid[i]].mean():.3f}" for i in range(count))
+    print(f"  predicted |flow| per pair: {lengths} (true {b['flow'].norm(dim=-1)[valid].mean():.3f})")
+
+
 def bounds(data_root: str) -> None:
     from metareg.refine import kabsch
 
@@ -244,11 +287,11 @@ def curves(out: str, runs: list[str]) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("check", choices=["fit", "predict", "occupancy", "bounds", "curves", "variant"])
+    p.add_argument("check", choices=["fit", "predict", "pairs", "occupancy", "bounds", "curves", "variant"])
     p.add_argument("--radius", type=float, nargs=4, help="occupancy: radii of set conv 1-4")
     p.add_argument("--data-root", default="data")
     p.add_argument("--steps", type=int, default=150, help="fit: training steps (150)")
-    p.add_argument("--checkpoint", help="predict: the scene model's checkpoint")
+    p.add_argument("--checkpoint", help="predict, pairs: the scene model's checkpoint")
     p.add_argument("--out", help="variant: the run folder; curves: the picture")
     p.add_argument("--resample", action="store_true", help="fit: new random points every step")
     p.add_argument(
@@ -271,7 +314,9 @@ def main() -> None:
             p.error("variant needs --out")
         variant(a.data_root, a.steps, a.out, a.changes)
     elif not a.checkpoint:
-        p.error("predict needs --checkpoint")
+        p.error(f"{a.check} needs --checkpoint")
+    elif a.check == "pairs":
+        pairs(a.data_root, a.checkpoint)
     else:
         predict(a.data_root, a.checkpoint)
 

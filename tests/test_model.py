@@ -222,6 +222,42 @@ def test_theta_2_of_a_pair_does_not_depend_on_its_batch():
     torch.testing.assert_close(hyper(zs[:1], zg[:1])["a"], alone)  # and evaluates the same
 
 
+@pytest.mark.parametrize("pair_scale", [False, True])
+def test_pair_scale_keeps_one_pair_from_taking_over_the_batch_norms(pair_scale):
+    # Pair 0's effective weights of the first meta-learned layer scaled by 100: with the paper's
+    # shared batch norm the other pairs' flows change (their statistics are now pair 0's); with
+    # meta.pair_scale every pair's flow stays what it was, pair 0's own included.
+    model = MetaRegistration(_tiny(pair_scale=pair_scale)).train()
+    learner = model.learner
+    shapes = learner.meta_layer_shapes(model.config.meta.meta_layers)
+    s, t = _pair(B=3)
+    theta = _random_theta_2(shapes, 3)
+    key = next(iter(shapes))
+    w1 = next(m.weight for m in learner.modules() if isinstance(m, MetaLinear) and m.key == key)
+    scaled = {k: v.clone() for k, v in theta.items()}
+    scaled[key][0] = 100 * (w1 + theta[key][0]) - w1
+    with torch.no_grad():
+        before, after = learner(s, t, theta), learner(s, t, scaled)
+    others_same = torch.allclose(before[1:], after[1:], atol=1e-4)
+    assert others_same == pair_scale
+    if pair_scale:
+        torch.testing.assert_close(after[0], before[0], atol=1e-4, rtol=1e-4)
+
+
+def test_pair_scale_leaves_the_f3d_baseline_alone():
+    # no theta_2, nothing to rescale: F3D is the paper's learner whatever meta.pair_scale says
+    def f3d(pair_scale):
+        return MetaRegistration(_tiny(enabled=False, pair_scale=pair_scale)).train()
+
+    with_flag, paper = f3d(True), f3d(False)
+    paper.learner.load_state_dict(with_flag.learner.state_dict())
+    s, t = _pair()
+    torch.manual_seed(0)
+    a = with_flag(s, t)["flow"]
+    torch.manual_seed(0)
+    assert torch.equal(a, paper(s, t)["flow"])
+
+
 # ---------------------------------------------------------------- the task encoder
 def test_task_encoder_samples_while_training_and_uses_the_mean_in_eval():
     enc = TaskEncoder(MetaConfig(latent_dim=8, encoder_widths=(8, 8, 16), recon_points=32))

@@ -108,6 +108,11 @@ class MetaConfig:
     # The paper: every set conv, the flow embedding and every set up-conv.
     meta_layers: tuple[str, ...] = ("sa*", "fe.*", "su*")
     full_max_params: int = 250_000_000  # 'full' refuses beyond this many f2 parameters (1 GB fp32)
+    # True: before each batch norm of a meta-learned layer, divide every pair's activations by
+    # their own RMS, so that no pair's theta_2 can make its activations dominate the batch's
+    # statistics (see metareg.core.layers.SharedMLP). Not in the paper; False is the paper's
+    # learner (and what every checkpoint written before the field existed was trained with).
+    pair_scale: bool = False
 
     def validate(self) -> None:
         if self.latent_dim < 1 or self.recon_points < 1 or self.rank < 1:

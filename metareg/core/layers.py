@@ -90,6 +90,17 @@ class SharedMLP(nn.Module):
             c = w
         self.out_channels = c
         self.last_is_output = last_is_output
+        # Set by MetaRegistration from meta.pair_scale: each pair's activations of a layer with a
+        # theta_2 are divided by their RMS before the batch norm. Why: batch norm shares its
+        # statistics over the pairs of a batch while theta_2 gives every pair its own weights, so
+        # a pair whose weights scale its activations up takes over the statistics and every other
+        # pair's activations are normalised towards a constant; the effect compounds layer by
+        # layer. Measured on the long preset's scene model (results/long/scene_diagnosis/
+        # pair_batchnorm/): at the flow head, one pair of 16 had activations 2600 x the median
+        # pair's, the other 15 predicted the zero flow. Dividing by the RMS removes each pair's
+        # overall scale, keeps its pattern across points and channels, and depends on the pair
+        # alone, so training and evaluation see the same.
+        self.pair_scale = False
 
     def forward(
         self, x: torch.Tensor, theta_2: Theta2 | None = None, pool_dim: int | None = None
@@ -111,6 +122,8 @@ class SharedMLP(nn.Module):
                 y = layer(y, theta_2)
             if self.last_is_output and i == n - 1:
                 break
+            if self.pair_scale and theta_2 is not None and layer.key in theta_2:
+                y = y / pair_rms(y)
             shape = y.shape
             # BN over every point of every pair: the (B, ..., C) -> (P, C) view is free.
             y = norm(y.reshape(-1, shape[-1]))
@@ -125,6 +138,12 @@ class SharedMLP(nn.Module):
                 # gradient in the backward pass.
                 y = torch.relu_(y).view(shape)
         return y if pool_dim is None else max_pool(y, pool_dim)
+
+
+def pair_rms(y: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
+    """y (B, ..., C) -> (B, 1, ..., 1): the root mean square of each pair's values."""
+    rms = y.reshape(y.shape[0], -1).square().mean(dim=1).add(eps).sqrt()
+    return rms.view(-1, *([1] * (y.dim() - 1)))
 
 
 def max_pool(x: torch.Tensor, dim: int) -> torch.Tensor:

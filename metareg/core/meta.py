@@ -84,7 +84,8 @@ class HyperNetwork(nn.Module):
             are laid out in the flat output.
 
     The output layer starts at zero, so theta_2 = 0 and training starts from exactly the
-    baseline learner's behaviour. In 'factorized' mode only B starts at zero (A is random), else
+    baseline learner's behaviour (with ``meta.pair_scale``, up to each pair's overall activation
+    scale before every batch norm). In 'factorized' mode only B starts at zero (A is random), else
     neither factor would receive a gradient.
     """
 
@@ -176,6 +177,9 @@ class MetaRegistration(nn.Module):
         if self.meta_enabled:
             self.encoder = TaskEncoder(config.meta)
             self.hyper = HyperNetwork(config.meta, self.learner.meta_layer_shapes(config.meta.meta_layers))
+            for module in self.learner.modules():
+                if isinstance(module, SharedMLP):
+                    module.pair_scale = config.meta.pair_scale
 
     def encode_task(self, source: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
         """VAE outputs of both clouds (keys suffixed _s / _g) and theta_2 for the pair."""

@@ -50,6 +50,9 @@ LONG_SHAPES = {"learner": {"fe_nsample": 64}}
 #: results/long/README.md).
 LONG_SCENES = {
     "learner": {"npoint": [512, 128, 32, 8], "radius": [1.5, 3.0, 6.0, 12.0], "fe_nsample": 64},
+    # Ours trained with the paper's shared batch norms collapsed to the zero flow on these scenes:
+    # one pair per batch took over the statistics (results/long/README.md, 2026-12-17).
+    "meta": {"pair_scale": True},
     "train": {"num_points": 2048},
 }
 #: Their steps: at 2048 points a step took 4.3 s (F3D) and 5.0 s (ours), two side by side at one

@@ -100,7 +100,14 @@ class Reproduction:
             batch_size=self.p.batch_size or base.train.batch_size,
             seed=seed,
         )
-        m = dataclasses.replace(base.meta, enabled=meta, latent_dim=latent_dim or base.meta.latent_dim)
+        # pair_scale acts only where there is a theta_2; F3D keeps the default so that its
+        # configuration stays the one its shipped models were trained with.
+        m = dataclasses.replace(
+            base.meta,
+            enabled=meta,
+            latent_dim=latent_dim or base.meta.latent_dim,
+            pair_scale=base.meta.pair_scale and meta,
+        )
         learner = dataclasses.replace(base.learner, architecture=architecture)
         return dataclasses.replace(base, train=train, meta=m, learner=learner).validate()
 
