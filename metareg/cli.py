@@ -88,7 +88,7 @@ def _evaluate(args) -> int:
         limit=args.limit,
         progress=True,
     )
-    name = f"{'ours' if config.meta.enabled else 'F3D'} ({args.checkpoint})"
+    name = f"{model_name(config)} ({args.checkpoint})"
     print(format_table({name: summary}))
     if args.json:
         write_json(
@@ -102,6 +102,13 @@ def _evaluate(args) -> int:
         )
         print(f"wrote {args.json}")
     return 0
+
+
+def model_name(config) -> str:
+    """The name a checkpoint's row gets in a table: 'ours', 'F3D', 'FlowNet3D EM' or 'FlowNet3D LM'."""
+    if config.meta.enabled:
+        return "ours"
+    return {"early_mixture": "FlowNet3D EM", "late_mixture": "FlowNet3D LM"}.get(config.learner.architecture, "F3D")
 
 
 def _reproduce(args) -> int:

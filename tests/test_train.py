@@ -256,3 +256,16 @@ def test_train_and_evaluate_commands(tmp_path, capsys):
     assert main([*cmd, "--noise", "po"]) == 0
     epe = float(printed.split("\n")[2].split("|")[2])
     assert math.isfinite(epe)
+
+
+def test_evaluate_names_a_checkpoint_by_its_model():
+    # An EM or LM checkpoint has the meta-learner off like F3D; its row must not be called F3D.
+    from metareg.cli import model_name
+
+    cfg = preset("tiny")
+    off = dataclasses.replace(cfg.meta, enabled=False)
+    assert model_name(cfg) == "ours"
+    assert model_name(dataclasses.replace(cfg, meta=off)) == "F3D"
+    for arch, name in (("early_mixture", "FlowNet3D EM"), ("late_mixture", "FlowNet3D LM")):
+        learner = dataclasses.replace(cfg.learner, architecture=arch)
+        assert model_name(dataclasses.replace(cfg, meta=off, learner=learner)) == name
