@@ -108,7 +108,8 @@ def model_name(config) -> str:
     """The name a checkpoint's row gets in a table: 'ours', 'F3D', 'FlowNet3D EM' or 'FlowNet3D LM'."""
     if config.meta.enabled:
         return "ours"
-    return {"early_mixture": "FlowNet3D EM", "late_mixture": "FlowNet3D LM"}.get(config.learner.architecture, "F3D")
+    names = {"early_mixture": "FlowNet3D EM", "late_mixture": "FlowNet3D LM"}
+    return names.get(config.learner.architecture, "F3D")
 
 
 def _reproduce(args) -> int:

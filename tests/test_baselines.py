@@ -60,6 +60,20 @@ def test_icp_stops_at_the_iteration_cap():
     assert flow.abs().sum() > 0  # one refit happened
 
 
+def test_icp_result_of_a_pair_does_not_depend_on_its_batch_mates():
+    # Pair 0 (its target another sample of the same blob: no exact correspondences) stops within
+    # a few iterations; pair 1 (turned by about 160 degrees) goes on. Pair 0 must keep the
+    # transform it stopped at, as when run alone (before the fix it went on iterating: 0.03 off).
+    s, moved, _, _ = _rigid(B=2, N=300, seed=3)
+    moved[0] = 4 * torch.randn(300, 3, generator=torch.Generator().manual_seed(0))
+    moved[1] = s[1] @ torch.from_numpy(euler_to_matrix(2.5, -1.25, 2.5 / 3)).float().T
+    together = icp(s, moved, tolerance=1e-3)
+    for i in range(2):
+        alone = icp(s[i : i + 1], moved[i : i + 1], tolerance=1e-3)
+        for a, b in zip(together, alone):
+            torch.testing.assert_close(a[i : i + 1], b, atol=1e-6, rtol=0)
+
+
 def test_neural_prior_fits_each_pair_without_training_data():
     s, moved, _, _ = _rigid(N=150)
     before = chamfer_distance(s, moved)

@@ -153,8 +153,11 @@ def icp(
     """Point-to-point ICP from the identity, batched.
 
     Each iteration matches every source point to its nearest target point and refits the rigid
-    transform (Kabsch) from the original source to the matches. Stops after ``max_iterations``
-    or when no sample's mean match distance improves by more than ``tolerance``.
+    transform (Kabsch) from the original source to the matches. A sample stops when its mean
+    match distance improves by less than ``tolerance`` (or after ``max_iterations``) and keeps
+    its transform from then on, so that its result does not depend on the other samples of the
+    batch (it did before 2026-12-17: converged samples went on iterating while any other did,
+    and on FlyingShapes3D's test scenes the batched ICP scored EPE 0.323 against 0.315 alone).
 
     Args:
         source (B, N, 3), target (B, M, 3).
@@ -166,13 +169,17 @@ def icp(
     t = source.new_zeros(B, 3)
     moved = source
     previous = torch.full((B,), float("inf"), dtype=source.dtype, device=source.device)
+    active = torch.ones(B, dtype=torch.bool, device=source.device)
     for _ in range(max_iterations):
         d2, idx = ops.nearest_neighbor(moved, target, chunk_bytes)
         error = d2.sqrt().mean(-1)
-        if bool(((previous - error) < tolerance).all()):
+        active = active & ((previous - error) >= tolerance)
+        if not bool(active.any()):
             break
-        previous = error
-        R, t = fit_rigid(source, ops.group(target, idx))
+        previous = torch.where(active, error, previous)
+        R_new, t_new = fit_rigid(source, ops.group(target, idx))
+        R = torch.where(active[:, None, None], R_new, R)
+        t = torch.where(active[:, None], t_new, t)
         moved = source @ R.transpose(1, 2) + t.unsqueeze(1)
     return moved - source, R, t
 
