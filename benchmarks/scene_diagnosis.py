@@ -6,7 +6,7 @@
     python benchmarks/scene_diagnosis.py occupancy --data-root /work/data [--radius 1.5 3 6 12]
     python benchmarks/scene_diagnosis.py bounds --data-root /work/data
     python benchmarks/scene_diagnosis.py pairs --data-root /work/data \
-        --checkpoint metareg/pretrained/long/flyingshapes3d/meta_v128.pt
+        --checkpoint metareg/pretrained/long/flyingshapes3d/meta_v128.pt [--dataset synthshapes40_posed]
     python benchmarks/scene_diagnosis.py curves --out results/long/scene_diagnosis/curves.png \
         paper=results/long/runs/flyingshapes3d_f3d r15=results/long/scene_diagnosis/r15
     python benchmarks/scene_diagnosis.py variant --data-root /work/data --steps 300 \
@@ -162,12 +162,29 @@ def occupancy(data_root: str, radius: list[float] | None) -> None:
 
 
 @torch.no_grad()
-def pairs(data_root: str, checkpoint: str, count: int = 16) -> None:
+def pairs(data_root: str, checkpoint: str, count: int = 16, dataset: str | None = None) -> None:
+    """The spread of each pair's batch-norm inputs in training mode (one pair taking over the
+    shared statistics shows as a large max / median); ``dataset`` other than the scenes (e.g.
+    synthshapes40_posed for the register tool model) is read by ``splits``."""
     model, _ = load_model(checkpoint)
-    r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
-    _, val, _ = r.data(r.p.scenes, model.config)
+    if dataset is None:
+        r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
+        _, val, _ = r.data(r.p.scenes, model.config)
+    else:
+        from metareg.data.named import splits
+
+        # the training pairs: a posed set's validation pairs differ in point count (crops)
+        val, _, _ = splits(dataset, data_root, num_points=model.config.train.num_points)
     torch.manual_seed(0)
-    b = _batch(val, count)
+    if dataset is None:
+        b = _batch(val, count)
+    else:  # crops differ in size: every cloud reduced to the batch's smallest
+        from metareg.engine.batching import collate_pairs, fit_point_count
+
+        items = [val[i] for i in range(count)]
+        n = min(min(it["source"].shape[0], it["target"].shape[0]) for it in items)
+        rng = np.random.default_rng(0)
+        b = collate_pairs([fit_point_count(it, n, 0, rng) for it in items])
     seen: dict[str, tuple[torch.Tensor, float]] = {}
 
     def probe(name):
@@ -185,8 +202,11 @@ def pairs(data_root: str, checkpoint: str, count: int = 16) -> None:
         if isinstance(module, torch.nn.BatchNorm1d):
             module.register_forward_hook(probe(name))
     flow = model.train()(b["source"], b["target"])["flow"]
-    valid = b["mask"].bool()
-    print(f"{checkpoint}, {count} validation scenes, training mode; spread of each pair's batch-norm input:")
+    valid = b["mask"].bool() if "mask" in b else torch.ones(flow.shape[:2], dtype=torch.bool)
+    print(
+        f"{checkpoint}, {count} {'training' if dataset else 'validation'} pairs of "
+        f"{dataset or r.p.scenes}, training mode; spread of each pair's batch-norm input:"
+    )
     for name, (std, share) in seen.items():
         print(
             f"  {name:18s} min {std.min():8.4f} median {std.median():8.4f} max {std.max():8.4f} "
@@ -290,6 +310,7 @@ def main() -> None:
     p.add_argument("check", choices=["fit", "predict", "pairs", "occupancy", "bounds", "curves", "variant"])
     p.add_argument("--radius", type=float, nargs=4, help="occupancy: radii of set conv 1-4")
     p.add_argument("--data-root", default="data")
+    p.add_argument("--dataset", help="pairs: a named dataset other than the long preset's scenes")
     p.add_argument("--steps", type=int, default=150, help="fit: training steps (150)")
     p.add_argument("--checkpoint", help="predict, pairs: the scene model's checkpoint")
     p.add_argument("--out", help="variant: the run folder; curves: the picture")
@@ -316,7 +337,7 @@ def main() -> None:
     elif not a.checkpoint:
         p.error(f"{a.check} needs --checkpoint")
     elif a.check == "pairs":
-        pairs(a.data_root, a.checkpoint)
+        pairs(a.data_root, a.checkpoint, dataset=a.dataset)
     else:
         predict(a.data_root, a.checkpoint)
 
