@@ -7,6 +7,8 @@
     python benchmarks/scene_diagnosis.py bounds --data-root /work/data
     python benchmarks/scene_diagnosis.py pairs --data-root /work/data \
         --checkpoint metareg/pretrained/long/flyingshapes3d/meta_v128.pt [--dataset synthshapes40_posed]
+    python benchmarks/scene_diagnosis.py theta --data-root /work/data \
+        --checkpoint metareg/pretrained/long/flyingshapes3d/meta_v128.pt [--dataset synthshapes40]
     python benchmarks/scene_diagnosis.py curves --out results/long/scene_diagnosis/curves.png \
         paper=results/long/runs/flyingshapes3d_f3d r15=results/long/scene_diagnosis/r15
     python benchmarks/scene_diagnosis.py variant --data-root /work/data --steps 300 \
@@ -59,14 +61,19 @@ import torch.nn.functional as F
 from metareg.core.baselines import icp
 from metareg.core.meta import MetaRegistration
 from metareg.core.metrics import flow_metrics
-from metareg.engine.batching import collate_pairs
+from metareg.engine.batching import collate_pairs, fit_point_count
 from metareg.engine.checkpoint import load_model
 from metareg.engine.train import TrainingStep, make_optimizer
 from metareg.reproduce.runner import Reproduction
 
 
 def _batch(dataset, count: int) -> dict:
-    return collate_pairs([dataset[i] for i in range(count)])
+    """The first ``count`` pairs as one batch; clouds of different sizes (a posed set's crops)
+    are reduced to the batch's smallest by random subsets."""
+    items = [dataset[i] for i in range(count)]
+    n = min(min(it["source"].shape[0], it["target"].shape[0]) for it in items)
+    rng = np.random.default_rng(0)
+    return collate_pairs([fit_point_count(it, n, 0, rng) for it in items])
 
 
 def _epe(flow, batch) -> float:
@@ -176,15 +183,7 @@ def pairs(data_root: str, checkpoint: str, count: int = 16, dataset: str | None 
         # the training pairs: a posed set's validation pairs differ in point count (crops)
         val, _, _ = splits(dataset, data_root, num_points=model.config.train.num_points)
     torch.manual_seed(0)
-    if dataset is None:
-        b = _batch(val, count)
-    else:  # crops differ in size: every cloud reduced to the batch's smallest
-        from metareg.engine.batching import collate_pairs, fit_point_count
-
-        items = [val[i] for i in range(count)]
-        n = min(min(it["source"].shape[0], it["target"].shape[0]) for it in items)
-        rng = np.random.default_rng(0)
-        b = collate_pairs([fit_point_count(it, n, 0, rng) for it in items])
+    b = _batch(val, count)
     seen: dict[str, tuple[torch.Tensor, float]] = {}
 
     def probe(name):
@@ -214,6 +213,33 @@ def pairs(data_root: str, checkpoint: str, count: int = 16, dataset: str | None 
         )
     lengths = ", ".join(f"{flow[i].norm(dim=-1)[valid[i]].mean():.3f}" for i in range(count))
     print(f"  predicted |flow| per pair: {lengths} (true {b['flow'].norm(dim=-1)[valid].mean():.3f})")
+
+
+@torch.no_grad()
+def theta(checkpoint: str, dataset: str, data_root: str, count: int = 16) -> None:
+    """How large theta_2 is against theta_1 (the learner's own weights of the same layers), on
+    ``count`` training pairs: with meta.pair_scale (and the batch norms) each pair's layer is
+    blind to the scale of its effective weights theta_1 + theta_2, so nothing holds theta_2's
+    norm back, and a large norm shrinks how far each step turns those weights."""
+    from metareg.core.layers import MetaLinear
+    from metareg.data.named import splits
+
+    model, _ = load_model(checkpoint)
+    model.eval()
+    train, _, _ = splits(dataset, data_root, num_points=model.config.train.num_points)
+    b = _batch(train, count)
+    shapes = model.learner.meta_layer_shapes(model.config.meta.meta_layers)
+    w1 = {m.key: m.weight for m in model.learner.modules() if isinstance(m, MetaLinear) and m.key in shapes}
+    es, eg = model.encoder(b["source"]), model.encoder(b["target"])
+    th = model.hyper(es["mean"], eg["mean"])
+    norm1 = torch.cat([w1[k].flatten() for k in shapes]).norm()
+    norm2 = torch.cat([th[k].flatten(1) for k in shapes], dim=1).norm(dim=1)
+    print(
+        f"{checkpoint} on {count} training pairs of {dataset}: task code |L| median "
+        f"{es['mean'].norm(dim=1).median():.2f}; over the {len(shapes)} meta-learned layers "
+        f"|theta_1| {norm1:.2f}, |theta_2| per pair median {norm2.median():.2f} "
+        f"(min {norm2.min():.2f}, max {norm2.max():.2f}): {norm2.median() / norm1:.2f} x theta_1"
+    )
 
 
 def bounds(data_root: str) -> None:
@@ -307,7 +333,9 @@ def curves(out: str, runs: list[str]) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("check", choices=["fit", "predict", "pairs", "occupancy", "bounds", "curves", "variant"])
+    p.add_argument(
+        "check", choices=["fit", "predict", "pairs", "theta", "occupancy", "bounds", "curves", "variant"]
+    )
     p.add_argument("--radius", type=float, nargs=4, help="occupancy: radii of set conv 1-4")
     p.add_argument("--data-root", default="data")
     p.add_argument("--dataset", help="pairs: a named dataset other than the long preset's scenes")
@@ -338,6 +366,8 @@ def main() -> None:
         p.error(f"{a.check} needs --checkpoint")
     elif a.check == "pairs":
         pairs(a.data_root, a.checkpoint, dataset=a.dataset)
+    elif a.check == "theta":
+        theta(a.checkpoint, a.dataset or "flyingshapes3d", a.data_root)
     else:
         predict(a.data_root, a.checkpoint)
 
