@@ -90,6 +90,33 @@ def test_registration_loss_terms_and_cycle_pass():
     torch.testing.assert_close(terms["cycle"], 0.3 * (v + v_back).norm(dim=-1).mean())
 
 
+def test_theta_weight_penalises_the_size_of_theta_2():
+    torch.manual_seed(0)
+    model = _model(theta_weight=0.01).eval()
+    with torch.no_grad():
+        model.hyper.basis.normal_()  # a theta_2 well away from 0
+    s = torch.randn(2, 128, 3) * 5
+    _, terms, out = registration_loss(model, s, s + 1.0, torch.ones_like(s))
+    by_hand = sum((th**2).sum(dim=(1, 2)) for th in out["theta_2"].values()).mean()
+    torch.testing.assert_close(terms["theta"], 0.01 * by_hand)
+    assert terms["theta"] > 0.01 * terms["flow"]
+    # the term trains the meta-learner (encoder and hypernetwork), never the learner's own weights
+    model.zero_grad()
+    torch.manual_seed(1)  # the same sampled centres in both passes
+    registration_loss(model, s, s + 1.0, torch.ones_like(s))[0].backward()
+    with_term = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+    assert "theta" not in registration_loss(_model(), s, s + 1.0, torch.ones_like(s))[1]
+    plain = dataclasses.replace(model.config.loss, theta_weight=0.0)
+    model.zero_grad()
+    torch.manual_seed(1)
+    registration_loss(model, s, s + 1.0, torch.ones_like(s), weights=plain)[0].backward()
+    changed = {
+        n for n, p in model.named_parameters() if n in with_term and not torch.equal(with_term[n], p.grad)
+    }
+    assert not any(n.startswith("learner.") for n in changed)
+    assert {n for n in with_term if n.startswith("hyper.")} <= changed
+
+
 def test_unsupervised_mode_needs_no_ground_truth():
     model = _model(flow_weight=0.0, chamfer_weight=1.0)
     s = torch.randn(2, 128, 3) * 5

@@ -134,6 +134,11 @@ class LossConfig:
     chamfer_weight: float = 0.0  # Chamfer(S + v, G), the "unsupervised alignment loss"
     recon_weight: float = 1.0  # VAE reconstruction Chamfer (not given in the paper)
     kl_weight: float = 1e-3  # VAE KL term (not given in the paper)
+    # mean over pairs of sum ||theta_2||^2 over the meta-learned layers. Not in the paper (0 is the
+    # paper's loss). Batch norms make each layer blind to the scale of its weights theta_1 +
+    # theta_2, and meta.pair_scale makes that hold per pair, so nothing else stops theta_2 from
+    # growing, which shrinks how far each step turns those weights (results/long/README.md).
+    theta_weight: float = 0.0
 
     def validate(self) -> None:
         for f in fields(self):

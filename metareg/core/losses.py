@@ -123,6 +123,7 @@ def registration_loss(
 
     total = flow_weight * |v - v*|  +  cycle_weight * |v + v'|  +  chamfer_weight * CD(S + v, G)
             + recon_weight * (CD(S_rec, S) + CD(G_rec, G)) + kl_weight * (KL_S + KL_G)
+            + theta_weight * sum ||theta_2||^2 (0 in the paper)
 
     v' comes from a second forward pass on the pair (S + v, S), with its own task encoding and
     theta_2, since the hypernetwork predicts weights per pair; that pass leaves batch norm's
@@ -174,5 +175,8 @@ def registration_loss(
                 out["mean_g"], out["log_std_g"]
             )
             terms["kl"] = w.kl_weight * kl.mean()
+        if w.theta_weight > 0:
+            size = sum(th.square().flatten(1).sum(1) for th in out["theta_2"].values())  # (B,)
+            terms["theta"] = w.theta_weight * size.mean()
     total = torch.stack(list(terms.values())).sum()
     return total, {k: v.detach() for k, v in terms.items()}, out
