@@ -74,6 +74,7 @@ meta:
   - fe.*
   - su*
   full_max_params: 250000000
+  pair_scale: false
 loss:
   flow_weight: 1.0
   cycle_weight: 0.3
