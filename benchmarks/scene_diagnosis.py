@@ -76,6 +76,13 @@ def _batch(dataset, count: int) -> dict:
     return collate_pairs([fit_point_count(it, n, 0, rng) for it in items])
 
 
+def _splits(data_root: str, config, dataset: str | None = None):
+    """(name, (train, validation, test)) of ``dataset``, by default the long preset's scenes."""
+    r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
+    name = dataset or r.p.scenes
+    return name, r.data(name, config)
+
+
 def _epe(flow, batch) -> float:
     return float(flow_metrics(flow, batch["flow"], batch.get("mask"))["epe"].mean())
 
@@ -174,16 +181,9 @@ def pairs(data_root: str, checkpoint: str, count: int = 16, dataset: str | None 
     shared statistics shows as a large max / median); ``dataset`` other than the scenes (e.g.
     synthshapes40_posed for the register tool model) is read by ``splits``."""
     model, _ = load_model(checkpoint)
-    if dataset is None:
-        r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
-        _, val, _ = r.data(r.p.scenes, model.config)
-    else:
-        from metareg.data.named import splits
-
-        # the training pairs: a posed set's validation pairs differ in point count (crops)
-        val, _, _ = splits(dataset, data_root, num_points=model.config.train.num_points)
+    data_name, (train, val, _) = _splits(data_root, model.config, dataset)
     torch.manual_seed(0)
-    b = _batch(val, count)
+    b = _batch(val if dataset is None else train, count)
     seen: dict[str, tuple[torch.Tensor, float]] = {}
 
     def probe(name):
@@ -204,7 +204,7 @@ def pairs(data_root: str, checkpoint: str, count: int = 16, dataset: str | None 
     valid = b["mask"].bool() if "mask" in b else torch.ones(flow.shape[:2], dtype=torch.bool)
     print(
         f"{checkpoint}, {count} {'training' if dataset else 'validation'} pairs of "
-        f"{dataset or r.p.scenes}, training mode; spread of each pair's batch-norm input:"
+        f"{data_name}, training mode; spread of each pair's batch-norm input:"
     )
     for name, (std, share) in seen.items():
         print(
@@ -216,17 +216,16 @@ def pairs(data_root: str, checkpoint: str, count: int = 16, dataset: str | None 
 
 
 @torch.no_grad()
-def theta(checkpoint: str, dataset: str, data_root: str, count: int = 16) -> None:
+def theta(checkpoint: str, dataset: str | None, data_root: str, count: int = 16) -> None:
     """How large theta_2 is against theta_1 (the learner's own weights of the same layers), on
     ``count`` training pairs: with meta.pair_scale (and the batch norms) each pair's layer is
     blind to the scale of its effective weights theta_1 + theta_2, so nothing holds theta_2's
     norm back, and a large norm shrinks how far each step turns those weights."""
     from metareg.core.layers import MetaLinear
-    from metareg.data.named import splits
 
     model, _ = load_model(checkpoint)
     model.eval()
-    train, _, _ = splits(dataset, data_root, num_points=model.config.train.num_points)
+    name, (train, _, _) = _splits(data_root, model.config, dataset)
     b = _batch(train, count)
     shapes = model.learner.meta_layer_shapes(model.config.meta.meta_layers)
     w1 = {m.key: m.weight for m in model.learner.modules() if isinstance(m, MetaLinear) and m.key in shapes}
@@ -235,7 +234,7 @@ def theta(checkpoint: str, dataset: str, data_root: str, count: int = 16) -> Non
     norm1 = torch.cat([w1[k].flatten() for k in shapes]).norm()
     norm2 = torch.cat([th[k].flatten(1) for k in shapes], dim=1).norm(dim=1)
     print(
-        f"{checkpoint} on {count} training pairs of {dataset}: task code |L| median "
+        f"{checkpoint} on {count} training pairs of {name}: task code |L| median "
         f"{es['mean'].norm(dim=1).median():.2f}; over the {len(shapes)} meta-learned layers "
         f"|theta_1| {norm1:.2f}, |theta_2| per pair median {norm2.median():.2f} "
         f"(min {norm2.min():.2f}, max {norm2.max():.2f}): {norm2.median() / norm1:.2f} x theta_1"
@@ -338,7 +337,7 @@ def main() -> None:
     )
     p.add_argument("--radius", type=float, nargs=4, help="occupancy: radii of set conv 1-4")
     p.add_argument("--data-root", default="data")
-    p.add_argument("--dataset", help="pairs: a named dataset other than the long preset's scenes")
+    p.add_argument("--dataset", help="pairs, theta: a named dataset other than the long preset's scenes")
     p.add_argument("--steps", type=int, default=150, help="fit: training steps (150)")
     p.add_argument("--checkpoint", help="predict, pairs: the scene model's checkpoint")
     p.add_argument("--out", help="variant: the run folder; curves: the picture")
@@ -367,7 +366,7 @@ def main() -> None:
     elif a.check == "pairs":
         pairs(a.data_root, a.checkpoint, dataset=a.dataset)
     elif a.check == "theta":
-        theta(a.checkpoint, a.dataset or "flyingshapes3d", a.data_root)
+        theta(a.checkpoint, a.dataset, a.data_root)
     else:
         predict(a.data_root, a.checkpoint)
 
