@@ -36,6 +36,15 @@ def test_partial_yaml_overrides_a_preset(tmp_path):
     assert cfg.learner == preset("cpu").learner
 
 
+def test_exponent_numbers_are_numbers_although_pyyaml_reads_them_as_strings(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("preset: tiny\ntrain: {lr: 1e-4}\nloss: {theta_weight: 2.5e3}\n")
+    cfg = load_config(path)
+    assert cfg.train.lr == 1e-4 and cfg.loss.theta_weight == 2500.0
+    with pytest.raises(ValueError, match="train.lr' must be a number"):
+        config_from_dict({"train": {"lr": "0.5"}})  # a quoted number is still refused
+
+
 @pytest.mark.parametrize(
     "data,message",
     [

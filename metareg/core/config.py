@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import fnmatch
+import re
 import typing
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -286,6 +287,10 @@ def _convert(value, annotation, where: str):
             raise ValueError(f"'{where}' must be an integer, got {value!r}.")
         return value
     if annotation is float:
+        # PyYAML follows YAML 1.1, where `1e-4` and `1.0e4` are strings; YAML 1.2 and every
+        # reader of a config file mean the number. Other strings ('0.5' quoted) stay refused.
+        if isinstance(value, str) and _EXPONENT.fullmatch(value):
+            return float(value)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"'{where}' must be a number, got {value!r}.")
         return float(value)
@@ -294,6 +299,10 @@ def _convert(value, annotation, where: str):
             raise ValueError(f"'{where}' must be a string, got {value!r}.")
         return value
     return value
+
+
+# a number in exponent notation, the form YAML 1.1 leaves a string (`1e-4`, `2.5e3`)
+_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
 
 
 def _merge(base, overrides: dict, where: str):
