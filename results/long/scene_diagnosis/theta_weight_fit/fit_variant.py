@@ -8,7 +8,9 @@ From the repository root:
 over the meta-learned layers (median over the 4 pairs of the batch);
 'nobias': ours (meta.pair_scale) with the hypernetwork's output bias b frozen at zero (b is the
 part of theta_2 shared by every pair, a second copy of theta_1);
-'lr2': F3D with Adam at lr 2e-3 (is a larger step on the shared weights what slows ours?).
+'lr2': F3D with Adam at lr 2e-3 (is a larger step on the shared weights what slows ours?);
+'shapes-f3d', 'shapes-ours': the control on four SynthShapes40 training pairs with the long
+preset's shape configuration (ours as in Table 2), printing theta_2's size for ours.
 Not part of the package: the record of the runs whose logs lie beside it."""
 
 import sys
@@ -27,11 +29,15 @@ from metareg.reproduce.runner import Reproduction  # noqa: E402
 torch.set_num_threads(1)
 which = sys.argv[1]
 r = Reproduction("long", data_root="/work/data", runs="/nonexistent", jobs=1)
-changes = {"nobias": ["meta.enabled=true", "meta.pair_scale=true"], "lr2": []}.get(which)
-if changes is None:
-    changes = ["meta.enabled=true", "meta.pair_scale=true", f"loss.theta_weight={which.split('=')[1]}"]
-config = _changed_config(r, changes)
-train, _, _ = r.data(r.p.scenes, config)
+if which.startswith("shapes-"):
+    config = r.config(meta=which == "shapes-ours", task="shapes")
+    train, _, _ = r.data(r.p.shapes, config)
+else:
+    changes = {"nobias": ["meta.enabled=true", "meta.pair_scale=true"], "lr2": []}.get(which)
+    if changes is None:
+        changes = ["meta.enabled=true", "meta.pair_scale=true", f"loss.theta_weight={which.split('=')[1]}"]
+    config = _changed_config(r, changes)
+    train, _, _ = r.data(r.p.scenes, config)
 torch.manual_seed(0)
 batch = _batch(train, 4)
 torch.manual_seed(0)
@@ -41,7 +47,7 @@ if which == "nobias":
 step = TrainingStep(model)
 trained = torch.nn.ParameterList([p for p in model.parameters() if p.requires_grad])
 optimizer = make_optimizer(trained, 2e-3 if which == "lr2" else 1e-3)
-print(f"{which}: 4 training scenes, zero-flow EPE {_epe(torch.zeros_like(batch['flow']), batch):.4f}")
+print(f"{which}: 4 training pairs, zero-flow EPE {_epe(torch.zeros_like(batch['flow']), batch):.4f}")
 start = time.perf_counter()
 for i in range(101):
     model.train()
@@ -52,7 +58,7 @@ for i in range(101):
     optimizer.step()
     if i % 10 == 0:
         extra = ""
-        if which.startswith("theta="):
+        if "theta_2" in out:
             th = out["theta_2"]
             w1 = {m.key: m.weight for m in model.learner.modules() if isinstance(m, MetaLinear)}
             n1 = torch.cat([w1[k].detach().flatten() for k in th]).norm()

@@ -81,6 +81,7 @@ loss:
   chamfer_weight: 0.0
   recon_weight: 1.0
   kl_weight: 0.001
+  theta_weight: 0.0
 train:
   num_points: 512
   batch_size: 16
