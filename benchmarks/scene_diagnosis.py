@@ -1,6 +1,7 @@
 """Why a scene-flow run sits at the zero flow: two checks on the `long` preset's scene models.
 
-    python benchmarks/scene_diagnosis.py fit --data-root /work/data [--steps 150]
+    python benchmarks/scene_diagnosis.py fit --data-root /work/data [--steps 150] [--lr 1e-3] \
+        [--resample] [section.field=value ...]
     python benchmarks/scene_diagnosis.py predict --data-root /work/data \
         --checkpoint /work/runs/long/long/flyingshapes3d/f3d/checkpoint.pt
     python benchmarks/scene_diagnosis.py occupancy --data-root /work/data [--radius 1.5 3 6 12]
@@ -118,31 +119,56 @@ def _changed_config(r: Reproduction, changes: list[str]):
     return config_from_dict(base)
 
 
-def fit(data_root: str, steps: int, changes: list[str], resample: bool) -> None:
+def fit(data_root: str, steps: int, changes: list[str], resample: bool, lr: float = 1e-3) -> None:
     r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
     config = _changed_config(r, changes)
     train, _, _ = r.data(r.p.scenes, config)
+    fit_pairs(train, config, steps, resample, lr)
+
+
+def fit_pairs(train, config, steps: int, resample: bool, lr: float = 1e-3, prepare=None) -> None:
+    """A fresh model of ``config`` trained on the first four pairs of ``train`` (Adam at ``lr``,
+    the trainer's loss), printing every 10 steps its loss and EPE on them and, for ours, the size
+    of theta_2 against theta_1. ``prepare(model)``, if given, changes the model before training
+    (an ad hoc variant, e.g. a frozen parameter)."""
     torch.manual_seed(0)
     batch = _batch(train, 4)
     torch.manual_seed(0)
     model = MetaRegistration(config)
-    step, optimizer = TrainingStep(model), make_optimizer(model, 1e-3)
-    print(f"4 training scenes, zero-flow EPE {_epe(torch.zeros_like(batch['flow']), batch):.4f}")
+    if prepare is not None:
+        prepare(model)
+    step, optimizer = TrainingStep(model), make_optimizer(model, lr)
+    print(f"4 training pairs, zero-flow EPE {_epe(torch.zeros_like(batch['flow']), batch):.4f}")
     start = time.perf_counter()
     for i in range(steps + 1):
         model.train()
-        if resample:  # the same four scenes, other random points of each frame every step
+        if resample:  # the same four pairs, other random points of each frame every step
             batch = _batch(train, 4)
         loss, _, out = step(batch)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
         if i % 10 == 0:
+            extra = ""
+            if "theta_2" in out:
+                norm1, norm2 = _theta_sizes(model, {k: v.detach() for k, v in out["theta_2"].items()})
+                extra = f", |theta_2| {norm2.median():.3f} = {norm2.median() / norm1:.3f} x |theta_1|"
             print(
                 f"step {i}: loss {loss.item():.4f}, EPE {_epe(out['flow'].detach(), batch):.4f}, "
-                f"{time.perf_counter() - start:.0f} s",
+                f"{time.perf_counter() - start:.0f} s{extra}",
                 flush=True,
             )
+
+
+def _theta_sizes(model, theta_2) -> tuple[torch.Tensor, torch.Tensor]:
+    """|theta_1| over the meta-learned layers (the learner's own weights) and |theta_2| of each
+    pair over the same layers, (B,)."""
+    from metareg.core.layers import MetaLinear
+
+    keys = list(model.learner.meta_layer_shapes(model.config.meta.meta_layers))
+    w1 = {m.key: m.weight.detach() for m in model.learner.modules() if isinstance(m, MetaLinear)}
+    norm1 = torch.cat([w1[k].flatten() for k in keys]).norm()
+    return norm1, torch.cat([theta_2[k].flatten(1) for k in keys], dim=1).norm(dim=1)
 
 
 @torch.no_grad()
@@ -221,18 +247,13 @@ def theta(checkpoint: str, dataset: str | None, data_root: str, count: int = 16)
     ``count`` training pairs: with meta.pair_scale (and the batch norms) each pair's layer is
     blind to the scale of its effective weights theta_1 + theta_2, so nothing holds theta_2's
     norm back, and a large norm shrinks how far each step turns those weights."""
-    from metareg.core.layers import MetaLinear
-
     model, _ = load_model(checkpoint)
     model.eval()
     name, (train, _, _) = _splits(data_root, model.config, dataset)
     b = _batch(train, count)
-    shapes = model.learner.meta_layer_shapes(model.config.meta.meta_layers)
-    w1 = {m.key: m.weight for m in model.learner.modules() if isinstance(m, MetaLinear) and m.key in shapes}
     es, eg = model.encoder(b["source"]), model.encoder(b["target"])
-    th = model.hyper(es["mean"], eg["mean"])
-    norm1 = torch.cat([w1[k].flatten() for k in shapes]).norm()
-    norm2 = torch.cat([th[k].flatten(1) for k in shapes], dim=1).norm(dim=1)
+    norm1, norm2 = _theta_sizes(model, model.hyper(es["mean"], eg["mean"]))
+    shapes = model.learner.meta_layer_shapes(model.config.meta.meta_layers)
     print(
         f"{checkpoint} on {count} training pairs of {name}: task code |L| median "
         f"{es['mean'].norm(dim=1).median():.2f}; over the {len(shapes)} meta-learned layers "
@@ -339,6 +360,7 @@ def main() -> None:
     p.add_argument("--data-root", default="data")
     p.add_argument("--dataset", help="pairs, theta: a named dataset other than the long preset's scenes")
     p.add_argument("--steps", type=int, default=150, help="fit: training steps (150)")
+    p.add_argument("--lr", type=float, default=1e-3, help="fit: Adam's learning rate (1e-3)")
     p.add_argument("--checkpoint", help="predict, pairs: the scene model's checkpoint")
     p.add_argument("--out", help="variant: the run folder; curves: the picture")
     p.add_argument("--resample", action="store_true", help="fit: new random points every step")
@@ -348,7 +370,7 @@ def main() -> None:
     a = p.parse_intermixed_args()
     torch.set_num_threads(1)
     if a.check == "fit":
-        fit(a.data_root, a.steps, a.changes, a.resample)
+        fit(a.data_root, a.steps, a.changes, a.resample, a.lr)
     elif a.check == "curves":
         if not a.out:
             p.error("curves needs --out")
