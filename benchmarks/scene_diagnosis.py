@@ -60,6 +60,7 @@ import torch
 import torch.nn.functional as F
 
 from metareg.core.baselines import icp
+from metareg.core.layers import MetaLinear
 from metareg.core.meta import MetaRegistration
 from metareg.core.metrics import flow_metrics
 from metareg.engine.batching import collate_pairs, fit_point_count
@@ -163,8 +164,6 @@ def fit_pairs(train, config, steps: int, resample: bool, lr: float = 1e-3, prepa
 def _theta_sizes(model, theta_2) -> tuple[torch.Tensor, torch.Tensor]:
     """|theta_1| over the meta-learned layers (the learner's own weights) and |theta_2| of each
     pair over the same layers, (B,)."""
-    from metareg.core.layers import MetaLinear
-
     keys = list(model.learner.meta_layer_shapes(model.config.meta.meta_layers))
     w1 = {m.key: m.weight.detach() for m in model.learner.modules() if isinstance(m, MetaLinear)}
     norm1 = torch.cat([w1[k].flatten() for k in keys]).norm()
@@ -253,10 +252,10 @@ def theta(checkpoint: str, dataset: str | None, data_root: str, count: int = 16)
     b = _batch(train, count)
     es, eg = model.encoder(b["source"]), model.encoder(b["target"])
     norm1, norm2 = _theta_sizes(model, model.hyper(es["mean"], eg["mean"]))
-    shapes = model.learner.meta_layer_shapes(model.config.meta.meta_layers)
+    count_layers = len(model.learner.meta_layer_shapes(model.config.meta.meta_layers))
     print(
         f"{checkpoint} on {count} training pairs of {name}: task code |L| median "
-        f"{es['mean'].norm(dim=1).median():.2f}; over the {len(shapes)} meta-learned layers "
+        f"{es['mean'].norm(dim=1).median():.2f}; over the {count_layers} meta-learned layers "
         f"|theta_1| {norm1:.2f}, |theta_2| per pair median {norm2.median():.2f} "
         f"(min {norm2.min():.2f}, max {norm2.max():.2f}): {norm2.median() / norm1:.2f} x theta_1"
     )
