@@ -38,3 +38,14 @@ def test_long_reproduction_reuses_the_shipped_table2_and_table4_models(tmp_path)
         assert r.shipped_model(run, r.p.shapes, r.config(meta=meta)) is not None, run
         # and Table 4's scene models, trained with the preset's scene configuration
         assert r.shipped_model(run, r.p.scenes, r.config(meta=meta, task="scenes")) is not None, run
+
+
+def test_long_scene_penalty_on_theta_2_applies_to_ours_only(tmp_path):
+    # The long preset holds ours's theta_2 small on the scenes (loss.theta_weight); F3D, EM and LM
+    # have no theta_2, and their configuration stays the one their shipped models were trained with.
+    r = Reproduction("long", runs=tmp_path / "runs", data_root=tmp_path / "data")
+    assert r.config(meta=True, task="scenes").loss.theta_weight == 1.0
+    assert r.config(meta=True, task="shapes").loss.theta_weight == 0.0
+    for architecture in ("flownet3d", "early_mixture", "late_mixture"):
+        cfg = r.config(meta=False, architecture=architecture, task="scenes")
+        assert cfg.loss.theta_weight == 0.0, architecture

@@ -50,9 +50,13 @@ LONG_SHAPES = {"learner": {"fe_nsample": 64}}
 #: results/long/README.md).
 LONG_SCENES = {
     "learner": {"npoint": [512, 128, 32, 8], "radius": [1.5, 3.0, 6.0, 12.0], "fe_nsample": 64},
-    # Ours trained with the paper's shared batch norms collapsed to the zero flow on these scenes:
-    # one pair per batch took over the statistics (results/long/README.md, 2026-12-17).
-    "meta": {"pair_scale": True},
+    # Ours: the paper's batch norms with theta_2 held small (loss.theta_weight, not in the paper).
+    # Unpenalised, one pair per batch took over the batch norms (the zero flow); with
+    # meta.pair_scale against that, theta_2 grew to 16.6 x theta_1 and ours stayed at the zero
+    # flow for 2000 steps; with theta_weight 1 (theta_2 at 0.1 % of theta_1) it left the zero flow
+    # between steps 1500 and 2000, as F3D does (results/long/README.md, 2026-12-17). The penalty
+    # applies to ours only: F3D, EM and LM have no theta_2 (Reproduction.config).
+    "loss": {"theta_weight": 1.0},
     "train": {"num_points": 2048},
 }
 #: Their steps: at 2048 points a step took 4.3 s (F3D) and 5.0 s (ours), two side by side at one

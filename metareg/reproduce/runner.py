@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from ..core.config import Config, config_from_dict
+from ..core.config import Config, LossConfig, config_from_dict
 from ..data.named import splits
 from ..engine.checkpoint import load_checkpoint, model_from_checkpoint
 from ..engine.evaluate import evaluate, format_table, write_json
@@ -108,8 +108,12 @@ class Reproduction:
             latent_dim=latent_dim or base.meta.latent_dim,
             pair_scale=base.meta.pair_scale and meta,
         )
+        # likewise theta_weight: it penalises theta_2, which only the meta-learner has
+        loss = dataclasses.replace(
+            base.loss, theta_weight=base.loss.theta_weight if meta else LossConfig().theta_weight
+        )
         learner = dataclasses.replace(base.learner, architecture=architecture)
-        return dataclasses.replace(base, train=train, meta=m, learner=learner).validate()
+        return dataclasses.replace(base, train=train, meta=m, learner=learner, loss=loss).validate()
 
     def _sizes(self, dataset):
         return None if self.p.sizes is None else self.p.sizes.get(dataset)

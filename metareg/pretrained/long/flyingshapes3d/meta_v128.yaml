@@ -74,13 +74,14 @@ meta:
   - fe.*
   - su*
   full_max_params: 250000000
-  pair_scale: true
+  pair_scale: false
 loss:
   flow_weight: 1.0
   cycle_weight: 0.3
   chamfer_weight: 0.0
   recon_weight: 1.0
   kl_weight: 0.001
+  theta_weight: 1.0
 train:
   num_points: 2048
   batch_size: 16
