@@ -53,8 +53,8 @@ LONG_SCENES = {
     # Ours: the paper's batch norms with theta_2 held small (loss.theta_weight, not in the paper).
     # Unpenalised, one pair per batch took over the batch norms (the zero flow); with
     # meta.pair_scale against that, theta_2 grew to 16.6 x theta_1 and ours stayed at the zero
-    # flow for 2000 steps; with theta_weight 1 (theta_2 at 0.1 % of theta_1) it left the zero flow
-    # between steps 1500 and 2000, as F3D does (results/long/README.md, 2026-12-17). The penalty
+    # flow for 2000 steps; with theta_weight 1 (theta_2 at 0.1-0.5 % of theta_1) it left the zero
+    # flow between steps 1500 and 2000, as F3D did with seed 1 (results/long/README.md). The penalty
     # applies to ours only: F3D, EM and LM have no theta_2 (Reproduction.config).
     "loss": {"theta_weight": 1.0},
     "train": {"num_points": 2048},
