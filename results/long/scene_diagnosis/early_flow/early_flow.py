@@ -30,13 +30,8 @@ args = parser.parse_args()
 keep_freed_memory()
 torch.set_num_threads(1)
 r = Reproduction("long", data_root=args.data_root, runs=args.out / "unused", progress=False, jobs=1)
+# ours_paperbn_theta1 is the preset's ours (paper batch norms, loss.theta_weight 1)
 cfg = r.config(meta=args.model != "f3d", latent_dim=128, task="scenes")
-if args.model == "ours_paperbn_theta1":
-    cfg = dataclasses.replace(
-        cfg,
-        loss=dataclasses.replace(cfg.loss, theta_weight=1.0),
-        meta=dataclasses.replace(cfg.meta, pair_scale=False),
-    )
 cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=args.steps)).validate()
 train, _, _ = r.data(r.p.scenes, cfg)
 trainer = Trainer(cfg, train, args.out / args.model, val_every=0, ckpt_every=args.steps, progress=False)
