@@ -18,6 +18,7 @@ import numpy as np
 
 from metareg.data.flyingshapes import generate_flyingshapes3d
 from metareg.data.kittilike import generate_kittilike
+from metareg.data.named import mark_complete
 from metareg.data.synthshapes import generate_synthshapes40
 
 ALL = ("synthshapes40", "flyingshapes3d", "kittilike")
@@ -46,12 +47,15 @@ def main(argv=None) -> int:
         t0 = time.time()
         if name == "synthshapes40":
             generate_synthshapes40(out, a.shapes_train, a.shapes_test, seed=a.seed, workers=a.workers)
+            mark_complete(out, a.shapes_train, a.shapes_test)
             use = f"ModelNet40H5('{out}', 'train') / modelnet40_pairs('{out}', setting='unseen')"
         elif name == "flyingshapes3d":
             generate_flyingshapes3d(out, a.scenes_train, a.scenes_test, seed=a.seed, workers=a.workers)
+            mark_complete(out, a.scenes_train, a.scenes_test)
             use = f"FlyingThings3DNpz('{out}', 'train')"
         else:
             generate_kittilike(out, a.lidar_train, a.lidar_test, seed=a.seed, workers=a.workers)
+            mark_complete(out, a.lidar_train, a.lidar_test)
             use = f"KITTISceneFlowNpz('{os.path.join(out, 'test')}')"
         print(f"{name}: wrote {out} in {time.time() - t0:.1f} s; load with metareg.data.{use}")
         if a.pictures:

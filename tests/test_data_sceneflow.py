@@ -3,6 +3,7 @@
 import os
 import warnings
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -210,3 +211,50 @@ def test_scene_flow_picture(flyingshapes, tmp_path):
         warnings.simplefilter("error")
         path = render_scene_flow(z["points1"], z["points2"], z["flow"], tmp_path / "flow.png", up="-y")
     assert open(path, "rb").read()[:4] == b"\x89PNG"
+
+
+def test_generated_by_the_data_script_is_not_generated_again(tmp_path, monkeypatch):
+    """data_scripts/generate_synthetic.py marks what it wrote as complete: a training that
+    follows the README's data step uses those files instead of writing them all again."""
+    import importlib.util
+
+    from metareg.data import named
+
+    spec = importlib.util.spec_from_file_location(
+        "generate_synthetic", Path(__file__).parents[1] / "data_scripts" / "generate_synthetic.py"
+    )
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    args = ["--root", str(tmp_path), "--only", "kittilike", "--lidar-train", "0", "--lidar-test", "1"]
+    assert script.main([*args, "--workers", "1"]) == 0
+
+    def must_not_run(*a, **k):
+        raise AssertionError("ensure_embedded generated a set the data script had written")
+
+    monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
+    assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike"
+    assert (tmp_path / "kittilike" / ".complete").read_text() == "0 1\n"
+
+
+def test_two_processes_generate_an_embedded_set_once(tmp_path):
+    """Two trainings started side by side on a fresh machine: one generates, the other waits
+    for it and then uses its files (without the lock both wrote the same files at once)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import metareg.data as d, metareg.data.named as n, time\n"
+        "real = d.generate_kittilike\n"
+        "def slow(folder, n_train, n_test):\n"
+        "    time.sleep(1.0)\n"
+        "    return real(folder, n_train=n_train, n_test=n_test, beams=16, workers=1)\n"
+        "d.generate_kittilike = slow\n"
+        f"n.ensure_embedded('kittilike', {str(tmp_path)!r}, sizes=(0, 1))\n"
+    )
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True) for _ in range(2)
+    ]
+    outputs = [p.communicate(timeout=120)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    assert sum("generating the embedded kittilike" in out for out in outputs) == 1
+    assert len(list((tmp_path / "kittilike").rglob("*.npz"))) == 1

@@ -15,12 +15,13 @@ protocol: train on labels 0-19, test on labels 20-39.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
 from torch.utils.data import Dataset, Subset
 
-__all__ = ["DATASETS", "splits", "ensure_embedded", "EMBEDDED_SIZES"]
+__all__ = ["DATASETS", "splits", "ensure_embedded", "mark_complete", "EMBEDDED_SIZES"]
 
 #: name -> (kind, folder under root, embedded?)
 DATASETS = {
@@ -47,6 +48,34 @@ def _folder(name: str, root: str | os.PathLike) -> Path:
     return Path(root) / DATASETS[name][1]
 
 
+#: The file whose presence says an embedded set was generated completely (its text: the sizes).
+MARKER = ".complete"
+
+
+def mark_complete(folder: str | os.PathLike, n_train: int, n_test: int) -> None:
+    """Record that ``folder`` holds a completely generated embedded set, so that
+    :func:`ensure_embedded` uses it instead of generating it again."""
+    (Path(folder) / MARKER).write_text(f"{n_train} {n_test}\n")
+
+
+@contextlib.contextmanager
+def _generation_lock(folder: Path):
+    """Held while a set is generated: two processes started at once (two trainings side by side)
+    would otherwise both generate it, writing the same files at the same time."""
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # no POSIX locks (Windows): one process at a time is up to the user
+        yield
+        return
+    with open(folder.parent / f".{folder.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def ensure_embedded(
     name: str, root: str | os.PathLike = "data", sizes: tuple[int, int] | None = None
 ) -> Path:
@@ -66,24 +95,27 @@ def ensure_embedded(
                 f"or use its embedded stand-in."
             )
         return folder
-    marker = folder / ".complete"
-    if marker.exists():
+    if (folder / MARKER).exists():
         return folder
     n_train, n_test = sizes or EMBEDDED_SIZES[name]
-    print(f"generating the embedded {name} dataset into {folder} (once) ...", flush=True)
-    if name == "synthshapes40":
-        from . import generate_synthshapes40
+    with _generation_lock(folder):
+        # another process may have generated it while this one waited for the lock
+        if (folder / MARKER).exists():
+            return folder
+        print(f"generating the embedded {name} dataset into {folder} (once) ...", flush=True)
+        if name == "synthshapes40":
+            from . import generate_synthshapes40
 
-        generate_synthshapes40(folder, n_train=n_train, n_test=n_test)
-    elif name == "flyingshapes3d":
-        from . import generate_flyingshapes3d
+            generate_synthshapes40(folder, n_train=n_train, n_test=n_test)
+        elif name == "flyingshapes3d":
+            from . import generate_flyingshapes3d
 
-        generate_flyingshapes3d(folder, n_train=n_train, n_test=n_test)
-    else:
-        from . import generate_kittilike
+            generate_flyingshapes3d(folder, n_train=n_train, n_test=n_test)
+        else:
+            from . import generate_kittilike
 
-        generate_kittilike(folder, n_train=n_train, n_test=n_test)
-    marker.write_text(f"{n_train} {n_test}\n")
+            generate_kittilike(folder, n_train=n_train, n_test=n_test)
+        mark_complete(folder, n_train, n_test)
     return folder
 
 
