@@ -258,3 +258,31 @@ def test_two_processes_generate_an_embedded_set_once(tmp_path):
     assert all(p.returncode == 0 for p in procs)
     assert sum("generating the embedded kittilike" in out for out in outputs) == 1
     assert len(list((tmp_path / "kittilike").rglob("*.npz"))) == 1
+
+
+def test_a_set_of_other_sizes_is_refused_not_used(tmp_path, monkeypatch):
+    """A data root holding another preset's set (the tiny preset's, say) must not be used by a
+    preset that asks for other sizes: before, the first set generated there was used whatever the
+    sizes asked for."""
+
+    def must_not_run(*a, **k):
+        raise AssertionError("ensure_embedded generated a set that was already there")
+
+    from metareg.data import named
+
+    (tmp_path / "kittilike").mkdir()
+    named.mark_complete(tmp_path / "kittilike", 0, 2)
+    monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
+    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 2)) == tmp_path / "kittilike"
+    assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike"  # no sizes: any
+    with pytest.raises(ValueError, match=r"kittilike.*0 training / 2 test items, but 0 / 50 were asked"):
+        named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50))
+
+
+def test_reproduce_asks_for_its_preset_sizes():
+    from metareg.data import named
+    from metareg.reproduce.runner import Reproduction
+
+    assert Reproduction("quick")._sizes("flyingshapes3d") == named.EMBEDDED_SIZES["flyingshapes3d"]
+    assert Reproduction("tiny")._sizes("flyingshapes3d") == (10, 3)
+    assert Reproduction("paper")._sizes("flyingthings3d") is None  # not embedded: nothing to check

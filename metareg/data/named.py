@@ -76,6 +76,20 @@ def _generation_lock(folder: Path):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+def _check_sizes(folder: Path, name: str, sizes: tuple[int, int] | None) -> Path:
+    """``folder`` if the set generated there has the ``sizes`` asked for (None: any sizes)."""
+    held = tuple(int(n) for n in (folder / MARKER).read_text().split())
+    if sizes is not None and held != tuple(sizes):
+        # e.g. the tiny preset's 10 scenes where the quick preset wants 200: used silently, a run
+        # would train and report on a set of another size
+        raise ValueError(
+            f"{folder} holds an embedded {name} set of {held[0]} training / {held[1]} test items, "
+            f"but {sizes[0]} / {sizes[1]} were asked for: use another data root, or delete the "
+            f"folder to have it generated again."
+        )
+    return folder
+
+
 def ensure_embedded(
     name: str, root: str | os.PathLike = "data", sizes: tuple[int, int] | None = None
 ) -> Path:
@@ -96,12 +110,12 @@ def ensure_embedded(
             )
         return folder
     if (folder / MARKER).exists():
-        return folder
+        return _check_sizes(folder, name, sizes)
     n_train, n_test = sizes or EMBEDDED_SIZES[name]
     with _generation_lock(folder):
         # another process may have generated it while this one waited for the lock
         if (folder / MARKER).exists():
-            return folder
+            return _check_sizes(folder, name, sizes)
         print(f"generating the embedded {name} dataset into {folder} (once) ...", flush=True)
         if name == "synthshapes40":
             from . import generate_synthshapes40

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from ..core.config import Config, LossConfig, config_from_dict
-from ..data.named import splits
+from ..data.named import EMBEDDED_SIZES, splits
 from ..engine.checkpoint import load_checkpoint, model_from_checkpoint
 from ..engine.evaluate import evaluate, format_table, write_json
 from .paper import PAPER
@@ -116,7 +116,9 @@ class Reproduction:
         return dataclasses.replace(base, train=train, meta=m, learner=learner, loss=loss).validate()
 
     def _sizes(self, dataset):
-        return None if self.p.sizes is None else self.p.sizes.get(dataset)
+        # Always explicit for the embedded sets, so that a data root holding another preset's set
+        # of this name (the tiny preset's 10 scenes, say) is refused instead of silently used.
+        return (self.p.sizes or {}).get(dataset) or EMBEDDED_SIZES.get(dataset)
 
     def data(self, dataset: str, config: Config, noise=None, num_points=None):
         return splits(
