@@ -93,7 +93,11 @@ def _check_sizes(folder: Path, name: str, sizes: tuple[int, int] | None) -> Path
 def ensure_embedded(
     name: str, root: str | os.PathLike = "data", sizes: tuple[int, int] | None = None
 ) -> Path:
-    """The folder of an embedded dataset, generating it first if it is not there yet."""
+    """The folder of an embedded dataset, generating it first if it is not there yet.
+
+    ``sizes`` (train, test) are the sizes to generate (None: :data:`EMBEDDED_SIZES`); a set already
+    there with other sizes is refused (ValueError) when sizes are given, used when they are not.
+    """
     folder = _folder(name, root)
     kind, _, embedded = DATASETS[name]
     if kind == "posed":
