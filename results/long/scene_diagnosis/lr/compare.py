@@ -30,7 +30,6 @@ for name, a, b in [
         ks = [k for k in x if lo < k <= lo + 100 and k in y]
         if len(ks) < 10:
             continue
-        out.append(
-            f"{lo + 1}-{lo + 100}: {sum(x[k] for k in ks) / len(ks):.3f} vs {sum(y[k] for k in ks) / len(ks):.3f}"
-        )
+        mx, my = sum(x[k] for k in ks) / len(ks), sum(y[k] for k in ks) / len(ks)
+        out.append(f"{lo + 1}-{lo + 100}: {mx:.3f} vs {my:.3f}")
     print(name, "training EPE, lr 3e-3 vs 1e-3 (same batches), 100-step means:", "; ".join(out))
