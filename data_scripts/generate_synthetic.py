@@ -7,10 +7,15 @@
 Writes data/synthshapes40 (modelnet40_ply_hdf5_2048 layout), data/flyingshapes3d (FlowNet3D npz,
 TRAIN_* / TEST_*) and data/kittilike/{train,test} (kitti_rm_ground npz). --pictures also renders a
 category grid and one scene-flow picture per scene set next to the data.
+
+Each set is written to <name>.partial first and replaces <name> only once it is complete: a set
+generated before stays whole and usable until then, and an interrupted run leaves no folder that
+looks complete (nor old files of a larger set beside the new ones).
 """
 
 import argparse
 import os
+import shutil
 import sys
 import time
 
@@ -44,19 +49,23 @@ def main(argv=None) -> int:
         p.error(f"unknown dataset(s) {sorted(unknown)}; choose from {', '.join(ALL)}")
     for name in which:
         out = os.path.join(a.root, name)
+        part = out + ".partial"
+        shutil.rmtree(part, ignore_errors=True)  # what an interrupted run left
         t0 = time.time()
         if name == "synthshapes40":
-            generate_synthshapes40(out, a.shapes_train, a.shapes_test, seed=a.seed, workers=a.workers)
-            mark_complete(out, a.shapes_train, a.shapes_test)
+            generate_synthshapes40(part, a.shapes_train, a.shapes_test, seed=a.seed, workers=a.workers)
+            mark_complete(part, a.shapes_train, a.shapes_test)
             use = f"ModelNet40H5('{out}', 'train') / modelnet40_pairs('{out}', setting='unseen')"
         elif name == "flyingshapes3d":
-            generate_flyingshapes3d(out, a.scenes_train, a.scenes_test, seed=a.seed, workers=a.workers)
-            mark_complete(out, a.scenes_train, a.scenes_test)
+            generate_flyingshapes3d(part, a.scenes_train, a.scenes_test, seed=a.seed, workers=a.workers)
+            mark_complete(part, a.scenes_train, a.scenes_test)
             use = f"FlyingThings3DNpz('{out}', 'train')"
         else:
-            generate_kittilike(out, a.lidar_train, a.lidar_test, seed=a.seed, workers=a.workers)
-            mark_complete(out, a.lidar_train, a.lidar_test)
+            generate_kittilike(part, a.lidar_train, a.lidar_test, seed=a.seed, workers=a.workers)
+            mark_complete(part, a.lidar_train, a.lidar_test)
             use = f"KITTISceneFlowNpz('{os.path.join(out, 'test')}')"
+        shutil.rmtree(out, ignore_errors=True)
+        os.rename(part, out)
         print(f"{name}: wrote {out} in {time.time() - t0:.1f} s; load with metareg.data.{use}")
         if a.pictures:
             from metareg.data.pictures import render_category_grid, render_scene_flow

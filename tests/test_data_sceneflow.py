@@ -213,18 +213,23 @@ def test_scene_flow_picture(flyingshapes, tmp_path):
     assert open(path, "rb").read()[:4] == b"\x89PNG"
 
 
-def test_generated_by_the_data_script_is_not_generated_again(tmp_path, monkeypatch):
-    """data_scripts/generate_synthetic.py marks what it wrote as complete: a training that
-    follows the README's data step uses those files instead of writing them all again."""
+def _data_script():
     import importlib.util
-
-    from metareg.data import named
 
     spec = importlib.util.spec_from_file_location(
         "generate_synthetic", Path(__file__).parents[1] / "data_scripts" / "generate_synthetic.py"
     )
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
+    return script
+
+
+def test_generated_by_the_data_script_is_not_generated_again(tmp_path, monkeypatch):
+    """data_scripts/generate_synthetic.py marks what it wrote as complete: a training that
+    follows the README's data step uses those files instead of writing them all again."""
+    from metareg.data import named
+
+    script = _data_script()
     args = ["--root", str(tmp_path), "--only", "kittilike", "--lidar-train", "0", "--lidar-test", "1"]
     assert script.main([*args, "--workers", "1"]) == 0
 
@@ -234,6 +239,33 @@ def test_generated_by_the_data_script_is_not_generated_again(tmp_path, monkeypat
     monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
     assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike"
     assert (tmp_path / "kittilike" / ".complete").read_text() == "0 1\n"
+
+
+def test_the_data_script_replaces_a_set_and_an_interrupted_run_leaves_the_old_one(tmp_path, monkeypatch):
+    """Generating a set again with other sizes leaves exactly the new set (before, the old set's
+    extra files stayed beside it); a run interrupted half-way leaves the old, complete set as it
+    was (before, its .complete marker stayed beside partly rewritten files and was trusted)."""
+    script = _data_script()
+    args = ["--root", str(tmp_path), "--only", "kittilike", "--lidar-train", "0", "--workers", "1"]
+    folder = tmp_path / "kittilike"
+    assert script.main([*args, "--lidar-test", "2"]) == 0
+    assert sorted(p.name for p in (folder / "test").iterdir()) == ["000000.npz", "000001.npz"]
+    assert script.main([*args, "--lidar-test", "1"]) == 0
+    assert sorted(p.name for p in (folder / "test").iterdir()) == ["000000.npz"]
+    assert (folder / ".complete").read_text() == "0 1\n"
+    before = (folder / "test" / "000000.npz").read_bytes()
+
+    def interrupted(root, n_train, n_test, **kw):
+        (Path(root) / "test").mkdir(parents=True)
+        (Path(root) / "test" / "000000.npz").write_bytes(b"half written")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(script, "generate_kittilike", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        script.main([*args, "--lidar-test", "3", "--seed", "1"])
+    assert (folder / ".complete").read_text() == "0 1\n"
+    assert (folder / "test" / "000000.npz").read_bytes() == before
+    assert sorted(p.name for p in (folder / "test").iterdir()) == ["000000.npz"]
 
 
 def test_two_processes_generate_an_embedded_set_once(tmp_path):
