@@ -8,23 +8,18 @@ Writes data/synthshapes40 (modelnet40_ply_hdf5_2048 layout), data/flyingshapes3d
 TRAIN_* / TEST_*) and data/kittilike/{train,test} (kitti_rm_ground npz). --pictures also renders a
 category grid and one scene-flow picture per scene set next to the data.
 
-Each set is written to <name>.partial first and replaces <name> only once it is complete: a set
-generated before stays whole and usable until then, and an interrupted run leaves no folder that
-looks complete (nor old files of a larger set beside the new ones).
+Each set is written to <name>.partial first and replaces <name> only once it is complete
+(metareg.data.named.generate_embedded, which training runs use too).
 """
 
 import argparse
 import os
-import shutil
 import sys
 import time
 
 import numpy as np
 
-from metareg.data.flyingshapes import generate_flyingshapes3d
-from metareg.data.kittilike import generate_kittilike
-from metareg.data.named import mark_complete
-from metareg.data.synthshapes import generate_synthshapes40
+from metareg.data.named import generate_embedded
 
 ALL = ("synthshapes40", "flyingshapes3d", "kittilike")
 
@@ -49,23 +44,18 @@ def main(argv=None) -> int:
         p.error(f"unknown dataset(s) {sorted(unknown)}; choose from {', '.join(ALL)}")
     for name in which:
         out = os.path.join(a.root, name)
-        part = out + ".partial"
-        shutil.rmtree(part, ignore_errors=True)  # what an interrupted run left
+        sizes = {
+            "synthshapes40": (a.shapes_train, a.shapes_test),
+            "flyingshapes3d": (a.scenes_train, a.scenes_test),
+            "kittilike": (a.lidar_train, a.lidar_test),
+        }[name]
         t0 = time.time()
-        if name == "synthshapes40":
-            generate_synthshapes40(part, a.shapes_train, a.shapes_test, seed=a.seed, workers=a.workers)
-            mark_complete(part, a.shapes_train, a.shapes_test)
-            use = f"ModelNet40H5('{out}', 'train') / modelnet40_pairs('{out}', setting='unseen')"
-        elif name == "flyingshapes3d":
-            generate_flyingshapes3d(part, a.scenes_train, a.scenes_test, seed=a.seed, workers=a.workers)
-            mark_complete(part, a.scenes_train, a.scenes_test)
-            use = f"FlyingThings3DNpz('{out}', 'train')"
-        else:
-            generate_kittilike(part, a.lidar_train, a.lidar_test, seed=a.seed, workers=a.workers)
-            mark_complete(part, a.lidar_train, a.lidar_test)
-            use = f"KITTISceneFlowNpz('{os.path.join(out, 'test')}')"
-        shutil.rmtree(out, ignore_errors=True)
-        os.rename(part, out)
+        generate_embedded(name, out, *sizes, seed=a.seed, workers=a.workers)
+        use = {
+            "synthshapes40": f"ModelNet40H5('{out}', 'train') / modelnet40_pairs('{out}', setting='unseen')",
+            "flyingshapes3d": f"FlyingThings3DNpz('{out}', 'train')",
+            "kittilike": f"KITTISceneFlowNpz('{os.path.join(out, 'test')}')",
+        }[name]
         print(f"{name}: wrote {out} in {time.time() - t0:.1f} s; load with metareg.data.{use}")
         if a.pictures:
             from metareg.data.pictures import render_category_grid, render_scene_flow

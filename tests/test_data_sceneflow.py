@@ -260,7 +260,7 @@ def test_the_data_script_replaces_a_set_and_an_interrupted_run_leaves_the_old_on
         (Path(root) / "test" / "000000.npz").write_bytes(b"half written")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(script, "generate_kittilike", interrupted)
+    monkeypatch.setattr("metareg.data.generate_kittilike", interrupted)
     with pytest.raises(KeyboardInterrupt):
         script.main([*args, "--lidar-test", "3", "--seed", "1"])
     assert (folder / ".complete").read_text() == "0 1\n"

@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 from pathlib import Path
 
 from torch.utils.data import Dataset, Subset
 
-__all__ = ["DATASETS", "splits", "ensure_embedded", "mark_complete", "EMBEDDED_SIZES"]
+__all__ = ["DATASETS", "splits", "ensure_embedded", "generate_embedded", "mark_complete", "EMBEDDED_SIZES"]
 
 #: name -> (kind, folder under root, embedded?)
 DATASETS = {
@@ -56,6 +57,31 @@ def mark_complete(folder: str | os.PathLike, n_train: int, n_test: int) -> None:
     """Record that ``folder`` holds a completely generated embedded set, so that
     :func:`ensure_embedded` uses it instead of generating it again."""
     (Path(folder) / MARKER).write_text(f"{n_train} {n_test}\n")
+
+
+def generate_embedded(name: str, folder: str | os.PathLike, n_train: int, n_test: int, **kw) -> Path:
+    """Generate the embedded set ``name`` (n_train / n_test items; ``kw``: the generator's seed and
+    workers) in place of ``folder``, marked complete.
+
+    It is written to ``<folder>.partial`` and replaces ``folder`` only once complete: a set there
+    before stays whole and usable until then, and an interrupted run leaves no folder that looks
+    complete, nor old files of a larger set beside the new ones.
+    """
+    from . import generate_flyingshapes3d, generate_kittilike, generate_synthshapes40
+
+    generate = {
+        "synthshapes40": generate_synthshapes40,
+        "flyingshapes3d": generate_flyingshapes3d,
+        "kittilike": generate_kittilike,
+    }[name]
+    folder = Path(folder)
+    part = folder.with_name(folder.name + ".partial")
+    shutil.rmtree(part, ignore_errors=True)  # what an interrupted run left
+    generate(part, n_train, n_test, **kw)
+    mark_complete(part, n_train, n_test)
+    shutil.rmtree(folder, ignore_errors=True)
+    os.rename(part, folder)
+    return folder
 
 
 @contextlib.contextmanager
@@ -121,19 +147,7 @@ def ensure_embedded(
         if (folder / MARKER).exists():
             return _check_sizes(folder, name, sizes)
         print(f"generating the embedded {name} dataset into {folder} (once) ...", flush=True)
-        if name == "synthshapes40":
-            from . import generate_synthshapes40
-
-            generate_synthshapes40(folder, n_train=n_train, n_test=n_test)
-        elif name == "flyingshapes3d":
-            from . import generate_flyingshapes3d
-
-            generate_flyingshapes3d(folder, n_train=n_train, n_test=n_test)
-        else:
-            from . import generate_kittilike
-
-            generate_kittilike(folder, n_train=n_train, n_test=n_test)
-        mark_complete(folder, n_train, n_test)
+        generate_embedded(name, folder, n_train, n_test)
     return folder
 
 
