@@ -1,0 +1,33 @@
+"""A scene run of the `long` preset's recipe on more training scenes, everything else unchanged.
+
+    python data_scripts/generate_synthetic.py --root /work/data_big --only flyingshapes3d \
+        --scenes-train 2000 --scenes-test 50
+    python results/long/scene_diagnosis/scenes/scenes_run.py f3d|ours 2000 STEPS
+
+The preset's scene runs see 180 training scenes (the embedded set's 200, every 10th held out) and
+over-fit by 3000 steps (results/long/README.md, "Three thousand steps"). Scene i of a split depends
+only on (seed, split, i), so the larger set holds the embedded set's 200 training scenes and its
+50 test scenes unchanged, and its first 20 held-out scenes (9, 19, ..., 199) are the embedded
+set's 20 validation scenes: validating on those 20 only keeps the curves comparable with the
+180-scene runs. Trained by `Reproduction.model` as `reproduce` would, in
+/work/runs/long_scenes/long/flyingshapes3d/<f3d|meta_v128>_n<SCENES>_s<STEPS>; started again, it
+resumes from its checkpoint.
+"""
+
+import dataclasses
+import sys
+
+import torch
+
+from metareg.reproduce.runner import Reproduction
+
+torch.set_num_threads(1)
+model, scenes, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+r = Reproduction("long", data_root="/work/data_big", runs="/work/runs/long_scenes")
+# the larger set's sizes, and validation on the 20 scenes the 180-scene runs were validated on
+r.p = dataclasses.replace(r.p, sizes={"flyingshapes3d": (scenes, 50)}, eval_limit=20)
+c = r.config(meta=model == "ours", task="scenes")
+c = dataclasses.replace(c, train=dataclasses.replace(c.train, steps=steps)).validate()
+name = ("f3d" if model == "f3d" else "meta_v128") + f"_n{scenes}_s{steps}"
+r.model(name, "flyingshapes3d", c)
+print("done", name, r.trained)
