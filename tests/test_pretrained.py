@@ -38,6 +38,11 @@ def test_long_reproduction_reuses_the_shipped_table2_and_table4_models(tmp_path)
         assert r.shipped_model(run, r.p.shapes, r.config(meta=meta)) is not None, run
         # and Table 4's scene models, trained with the preset's scene configuration
         assert r.shipped_model(run, r.p.scenes, r.config(meta=meta, task="scenes")) is not None, run
+    # and Table 4's FlowNet3D ablations (EM, LM), trained for the same scene steps
+    for run, architecture in (("em", "early_mixture"), ("lm", "late_mixture")):
+        cfg = r.config(meta=False, architecture=architecture, task="scenes")
+        assert cfg.train.steps == r.p.scene_steps
+        assert r.shipped_model(run, r.p.scenes, cfg) is not None, run
 
 
 def test_long_scene_penalty_on_theta_2_applies_to_ours_only(tmp_path):

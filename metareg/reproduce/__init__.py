@@ -8,7 +8,8 @@ Presets of a reproduction:
     long   embedded data, the ``cpu`` model with the learning study's recipe (a flow embedding
            over all 64 frame-2 centres, lr x0.7 every 500 steps), 3000 steps: at most three hours
            per model on two slow cores, two side by side; three seeds for Table 2; scene-flow
-           models at 2048 points per frame (2000 steps: a step there costs twice as much).
+           models at 2048 points per frame (3000 steps too, though a step there costs twice as
+           much: 2-2.9 h per model on the AMD EPYC machine).
            ``--ship`` puts its trained models into ``metareg/pretrained/long``, from where they
            are reused unless ``--retrain``.
     paper  the real datasets, the ``paper`` model preset and its full schedule (for a GPU).

@@ -59,11 +59,13 @@ LONG_SCENES = {
     "loss": {"theta_weight": 1.0},
     "train": {"num_points": 2048},
 }
-#: Their steps: at 2048 points a step took 4.3 s (F3D) and 5.0 s (ours), two side by side at one
-#: thread each on the 2.0 GHz 2-core machine (2026-12-16, 30 steps each): 3000 steps would be
-#: 3.6-4.2 h, over the three hours a model may take; 2000 are 2.4-2.8 h. On the AMD EPYC machine
-#: of 2026-12-16 evening the configuration above took about 3 s per F3D step beside another run.
-LONG_SCENE_STEPS = 2000
+#: Their steps: 3000 took 1.96 h (F3D), 2.34 h (ours), 2.04 h (LM) and 2.91 h (EM), two or three
+#: side by side at one thread each on the AMD EPYC 2-core machine (2026-12-18). At 2000 F3D and ours
+#: were still falling steeply (test EPE F3D 0.4613 -> 0.3148, ours 0.5373 -> 0.4719 at 3000;
+#: results/long/README.md, "Three thousand steps"). On the slower 2.0 GHz machine of 2026-12-16/17
+#: a step took 3.4-3.6 s over whole 2000-step runs beside another run: 3000 steps there take
+#: 2.8-3.0 h, and more for EM; a run resumes across sessions (`reproduce ... --runs`).
+LONG_SCENE_STEPS = 3000
 
 REPRO_PRESETS = {
     "quick": ReproductionPreset("cpu", 600, 200, "synthshapes40", "flyingshapes3d", "kittilike", 8192),

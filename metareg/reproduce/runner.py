@@ -184,7 +184,6 @@ class Reproduction:
                 )
         train, val, _ = self.data(dataset, config)
         print(f"[{run}] training on {dataset} for {config.train.steps} steps -> {out}", flush=True)
-        t0 = time.perf_counter()
         trainer = Trainer(
             config,
             train,
@@ -201,7 +200,8 @@ class Reproduction:
         last = trainer.fit()
         self.trained[f"{dataset}/{run}"] = {
             "steps": trainer.step,
-            "train_seconds": round(time.perf_counter() - t0, 1),
+            # the whole run's seconds, over every session of a resumed one (as the logs count them)
+            "train_seconds": round(trainer.seconds, 1),
             "checkpoint": str(ckpt),
             "final_train_row": {k: v for k, v in last.items() if k != "val"},
             "final_val": last.get("val"),
@@ -308,7 +308,11 @@ class Reproduction:
             "",
             *[f"- {n}" for n in notes],
             f"- model preset `{self.p.model}`, {self.p.steps} training steps"
-            + (f" ({self.p.scene_steps} for the scene-flow models)" if self.p.scene_steps else "")
+            + (
+                f" ({self.p.scene_steps} for the scene-flow models)"
+                if self.p.scene_steps and self.p.scene_steps != self.p.steps
+                else ""
+            )
             + f", lr decay x{self.p.lr_decay} every {self.p.lr_decay_steps} steps",
             f"- compute: {self.device} ({platform.processor() or platform.machine()}, "
             f"{torch.get_num_threads()} threads, trainings in up to {self.jobs} processes), "

@@ -88,7 +88,7 @@ train:
   lr: 0.001
   lr_decay: 0.7
   lr_decay_steps: 500
-  steps: 2000
+  steps: 3000
   seed: 0
   bn_freeze_step: 0
 chunk_bytes: 268435456

@@ -1,0 +1,42 @@
+"""Ours on the scenes, started from the shipped 3000-step F3D instead of from scratch.
+
+    python results/long/scene_diagnosis/warm/warm_run.py ours|f3d STEPS
+
+Ours is F3D's learner plus per-pair deltas theta_2 whose last hypernetwork layer starts at zero,
+so ours with F3D's learner weights starts exactly where the F3D run ended (validation EPE 0.3067 at
+step 3000); from scratch, ours took 3000 steps to reach 0.4887. This asks whether the meta-learner
+adds anything once the shared weights already register. `f3d` is the control: the same F3D
+trained on for the same steps at the same learning rate, without theta_2, so that what more
+training alone does is measured beside it. Both continue the preset's schedule where F3D's 3000
+steps left it (lr 1e-3 x 0.7^6, then x0.7 every 500 steps) and are validated every 250 steps on the
+preset's 20 validation scenes. Run folder /work/runs/long/warm/<ours|f3d>_s<STEPS>; started again,
+it resumes from its checkpoint (the F3D weights are loaded only at step 0).
+"""
+
+import dataclasses
+import sys
+
+import torch
+
+from metareg.engine.checkpoint import load_checkpoint
+from metareg.engine.train import Trainer
+from metareg.reproduce.runner import Reproduction
+
+torch.set_num_threads(1)
+model, steps = sys.argv[1], int(sys.argv[2])
+r = Reproduction("long", data_root="/work/data", runs="/work/runs/long")
+c = r.config(meta=model == "ours", task="scenes")
+lr = c.train.lr * c.train.lr_decay ** (3000 // c.train.lr_decay_steps)
+# another seed than the F3D run's 0, so that the batches are not the ones its first steps saw again
+c = dataclasses.replace(c, train=dataclasses.replace(c.train, lr=lr, steps=steps, seed=1)).validate()
+out = r.runs.parent / "warm" / f"{model}_s{steps}"
+train, val, _ = r.data("flyingshapes3d", c)
+resume = (out / "checkpoint.pt").exists()
+trainer = Trainer(c, train, out, val_set=val, val_every=250, ckpt_every=250, resume=resume, progress=True)
+if not resume:
+    f3d = load_checkpoint(r.shipped / "flyingshapes3d" / "f3d.pt")
+    assert f3d["step"] == 3000, f3d["step"]
+    missing, unexpected = trainer.model.load_state_dict(f3d["model"], strict=False)
+    # everything F3D has is the learner; what is left over is ours's task encoder and hypernetwork
+    assert not unexpected and all(not k.startswith("learner.") for k in missing), (missing, unexpected)
+print("done", out, trainer.fit())
