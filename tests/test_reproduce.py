@@ -77,3 +77,24 @@ def test_seeds_verdict_shipping_and_reuse_of_shipped_models(tmp_path, monkeypatc
         "runs"
     ]
     assert not any(info.get("reused") for info in third.values())
+
+
+def test_a_resumed_run_reports_the_seconds_of_all_its_sessions(tmp_path):
+    # reproduce's tables print each run's training seconds; for a run resumed in this invocation
+    # they are the whole run's (the logs' count), not only this session's part.
+    from metareg.engine.checkpoint import save_checkpoint
+    from metareg.engine.train import Trainer
+    from metareg.reproduce.runner import Reproduction
+
+    r = Reproduction("tiny", runs=tmp_path / "runs", data_root=tmp_path / "data", progress=False)
+    config = r.config(meta=False)
+    out = r.runs / r.p.shapes / "f3d"
+    train, val, _ = r.data(r.p.shapes, config)
+    Trainer(config, train, out, progress=False).fit(steps=config.train.steps - 2)  # an interrupted run
+    state = load_checkpoint(out / "checkpoint.pt")
+    state["seconds"] = 1e6  # as if the earlier sessions had taken that long
+    save_checkpoint(out / "checkpoint.pt", state)
+    r.model("f3d", r.p.shapes, config)
+    info = r.trained[f"{r.p.shapes}/f3d"]
+    assert info["steps"] == config.train.steps and not info.get("reused")
+    assert 1e6 < info["train_seconds"] < 1e6 + 600
