@@ -5,9 +5,9 @@
 The preset's scene runs stopped at 2000 steps (LONG_SCENE_STEPS; 3000 since this experiment of
 2026-12-18) while still falling steeply. Every batch is a function of (seed, step), so the first
 2000 steps of this run repeated the then shipped runs' and the steps after them say what more
-steps add. `Reproduction.model` trains it as `reproduce`
-would (validation every 250 steps at 3000 or more), in /work/runs/long/long/flyingshapes3d/
-<f3d|meta_v128>_s<STEPS>; started again, it resumes from its checkpoint.
+steps add. `Reproduction.model` trains it as `reproduce` would (validation every 250 steps at 3000
+or more), in /work/runs/long/long/flyingshapes3d/<f3d|meta_v128>_s<STEPS>; started again, it
+resumes from its checkpoint.
 """
 
 import dataclasses

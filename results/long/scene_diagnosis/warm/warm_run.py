@@ -26,7 +26,8 @@ torch.set_num_threads(1)
 model, steps = sys.argv[1], int(sys.argv[2])
 r = Reproduction("long", data_root="/work/data", runs="/work/runs/long")
 c = r.config(meta=model == "ours", task="scenes")
-lr = c.train.lr * c.train.lr_decay ** (3000 // c.train.lr_decay_steps)
+# the learning rate F3D's schedule had reached at its last step (the preset's scene steps)
+lr = c.train.lr * c.train.lr_decay ** (r.p.scene_steps // c.train.lr_decay_steps)
 # another seed than the F3D run's 0, so that the batches are not the ones its first steps saw again
 c = dataclasses.replace(c, train=dataclasses.replace(c.train, lr=lr, steps=steps, seed=1)).validate()
 out = r.runs.parent / "warm" / f"{model}_s{steps}"
@@ -35,7 +36,7 @@ resume = (out / "checkpoint.pt").exists()
 trainer = Trainer(c, train, out, val_set=val, val_every=250, ckpt_every=250, resume=resume, progress=True)
 if not resume:
     f3d = load_checkpoint(r.shipped / "flyingshapes3d" / "f3d.pt")
-    assert f3d["step"] == 3000, f3d["step"]
+    assert f3d["step"] == r.p.scene_steps, f3d["step"]
     missing, unexpected = trainer.model.load_state_dict(f3d["model"], strict=False)
     # everything F3D has is the learner; what is left over is ours's task encoder and hypernetwork
     assert not unexpected and all(not k.startswith("learner.") for k in missing), (missing, unexpected)
