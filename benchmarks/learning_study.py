@@ -88,6 +88,10 @@ VARIANTS: dict[str, tuple[dict, list[str], str]] = {
         "paper widths (2x the cpu preset)",
     ),
     "bf16": ({}, ["--f3d", "--amp", "bf16"], "base under CPU bfloat16 autocast"),
+    # Training shapes per category (SHAPES_PER_CATEGORY below: each trains on a set of its own
+    # size, so its validation pairs are every 10th of *its* training items, 60 for 30 per category).
+    "shapes30": ({}, ["--f3d"], "30 training shapes per category instead of 100"),
+    "shapes300": ({}, ["--f3d"], "300 training shapes per category instead of 100"),
     # Scene flow (FlyingShapes3D): the quick preset's 512 points per frame against the paper's 2048
     # (at 512 the point spacing, 0.47 m, equals the median flow, 0.45 m).
     "scene512": ({"train": {"steps": 1500}}, ["--f3d", "--dataset", "flyingshapes3d"], "scenes, 512 points"),
@@ -100,6 +104,27 @@ VARIANTS: dict[str, tuple[dict, list[str], str]] = {
         "scenes, 2048 points (the paper's), centres x2, the paper's radii",
     ),
 }
+
+
+#: Variants trained on a SynthShapes40 set of another size than the embedded 100 shapes per
+#: category: name -> training shapes per category. The set is generated (once) under
+#: ``<data root>/shapes<N>``; every shape depends on (seed, split, label, index) only, so a larger
+#: set holds the smaller one's shapes (in another file order).
+SHAPES_PER_CATEGORY = {"shapes30": 30, "shapes300": 300}
+
+
+def _data_root(name: str, data_root: str) -> str:
+    """The data root variant ``name`` trains on: ``data_root`` itself, or for a variant of
+    :data:`SHAPES_PER_CATEGORY` a folder in it holding a set of that size (generated if missing)."""
+    if name not in SHAPES_PER_CATEGORY:
+        return data_root
+    from metareg.data.named import EMBEDDED_SIZES, ensure_embedded
+
+    n = SHAPES_PER_CATEGORY[name]
+    root = Path(data_root) / f"shapes{n}"
+    print(f"{time.strftime('%H:%M:%S')} {name}: SynthShapes40, {n} training shapes per category, in {root}")
+    ensure_embedded("synthshapes40", root, sizes=(n, EMBEDDED_SIZES["synthshapes40"][1]))
+    return str(root)
 
 
 def _merge(a: dict, b: dict) -> dict:
@@ -125,7 +150,7 @@ def _command(name: str, root: Path, data_root: str, val_every: int) -> list[str]
         "--dataset",
         "synthshapes40",
         "--data-root",
-        data_root,
+        _data_root(name, data_root),
         "--out",
         str(run),
         "--val-every",
