@@ -215,8 +215,9 @@ def _keep_logs(folder: Path, out: Path, name: str) -> None:
 
 
 def _draw(runs: dict[str, tuple[Path, str]], out: Path, ax1, ax2, summary: dict) -> list[str]:
-    """Plot each run's (name -> (folder, description)) validation EPE against step (ax1) and
-    seconds (ax2); keep its logs in ``out/runs``; fill ``summary``."""
+    """Plot each run's (name -> (folder, description)) validation EPE against the training pairs
+    it has seen (ax1: step x batch, so that batch sizes compare at equal data) and seconds (ax2);
+    keep its logs in ``out/runs``; fill ``summary``."""
     drawn = []
     for name, (folder, label) in runs.items():
         val, train = _rows(folder / "val.csv"), _rows(folder / "train.csv")
@@ -228,7 +229,8 @@ def _draw(runs: dict[str, tuple[Path, str]], out: Path, ax1, ax2, summary: dict)
         steps = [int(r["step"]) for r in val]
         sec = [seconds.get(s, float("nan")) for s in steps]
         epe = [r["epe"] for r in val]
-        ax1.plot(steps, epe, marker=".", label=name)
+        batch = yaml.safe_load((folder / "config.yaml").read_text())["train"]["batch_size"]
+        ax1.plot([s * batch for s in steps], epe, marker=".", label=name)
         ax2.plot(sec, epe, marker=".", label=name)
         drawn.append(name)
         _keep_logs(folder, out, name)
@@ -300,14 +302,16 @@ def report(root: Path, out: Path, data_root: str = "data", extra: dict[str, Path
                 ax1.text(
                     ax1.get_xlim()[0], epe, f" zero flow, {points} points: {epe:.3f}", va="bottom", fontsize=8
                 )
-        for ax, xl in ((ax1, "step"), (ax2, "training seconds (one thread, two runs side by side)")):
+        for ax, xl in (
+            (ax1, "training pairs seen (step x batch size)"),
+            (ax2, "training seconds (one thread, two runs side by side)"),
+        ):
             ax.set_xlabel(xl)
             ax.set_ylabel(
                 "validation EPE (held-out training " + ("scenes)" if group == "scenes" else "shapes)")
             )
-            ax.set_yscale("log")
+            # linear: a log axis over 1-3.5 left the values below 2 without a label
             ax.yaxis.set_major_formatter(FormatStrFormatter("%.2f"))
-            ax.yaxis.set_minor_formatter(FormatStrFormatter("%.2f"))
             ax.grid(True, which="both", alpha=0.3)
         ax1.legend(fontsize=8)
         title = {

@@ -1,0 +1,6 @@
+preset: cpu
+train:
+  lr_decay: 1.0
+  steps: 2000
+loss:
+  cycle_weight: 0.0
