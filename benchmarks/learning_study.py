@@ -8,7 +8,7 @@ validation on held-out *training* shapes every ``--val-every`` steps (never the 
     python benchmarks/learning_study.py report --root /work/runs/study --out results/study
 
 ``run`` trains the named variants (default: all), ``jobs`` at a time with one thread each, and
-resumes a run whose checkpoint exists. ``report`` draws the validation EPE against step and
+resumes a run whose checkpoint exists. ``report`` draws the validation EPE against training pairs seen and
 against wall-clock seconds and writes a table (``results/study/README.md`` is written by hand
 from it, with the conclusions).
 """
