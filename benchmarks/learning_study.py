@@ -8,9 +8,9 @@ validation on held-out *training* shapes every ``--val-every`` steps (never the 
     python benchmarks/learning_study.py report --root /work/runs/study --out results/study
 
 ``run`` trains the named variants (default: all), ``jobs`` at a time with one thread each, and
-resumes a run whose checkpoint exists. ``report`` draws the validation EPE against training pairs seen and
-against wall-clock seconds and writes a table (``results/study/README.md`` is written by hand
-from it, with the conclusions).
+resumes a run whose checkpoint exists. ``report`` draws the validation EPE against training
+pairs seen and against wall-clock seconds and writes a table (``results/study/README.md`` is
+written by hand from it, with the conclusions).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from pathlib import Path
 
 import yaml
 
+from metareg.core.config import load_config
 from metareg.engine.train import training_seconds
 
 # name -> (configuration overrides on the cpu preset, extra train arguments, what it tests)
@@ -229,7 +230,7 @@ def _draw(runs: dict[str, tuple[Path, str]], out: Path, ax1, ax2, summary: dict)
         steps = [int(r["step"]) for r in val]
         sec = [seconds.get(s, float("nan")) for s in steps]
         epe = [r["epe"] for r in val]
-        batch = yaml.safe_load((folder / "config.yaml").read_text())["train"]["batch_size"]
+        batch = load_config(folder / "config.yaml").train.batch_size
         ax1.plot([s * batch for s in steps], epe, marker=".", label=name)
         ax2.plot(sec, epe, marker=".", label=name)
         drawn.append(name)
@@ -252,7 +253,6 @@ def _zero_flow_epe(root: Path, out: Path, names, data_root: str) -> dict[int, fl
     """Validation EPE of predicting no motion, at each point count the scene runs used."""
     import torch
 
-    from metareg.core.config import load_config
     from metareg.data.named import splits
     from metareg.engine.evaluate import evaluate
 
