@@ -1,17 +1,18 @@
-"""A Table 2 run of the `long` preset's shape recipe without the cycle-consistency term, for twice
-the steps in about the same hours.
+"""A `long` run without the cycle-consistency term, for twice the steps in about the same hours:
+Table 2's shape recipe, or with --scenes Table 4's scene recipe.
 
-    python results/long/shape_diagnosis/no_cycle/no_cycle_run.py f3d|ours STEPS [SEED]
+    python results/long/shape_diagnosis/no_cycle/no_cycle_run.py f3d|ours STEPS [SEED] [--scenes]
 
 The learning study (results/study/README.md) found the cycle term, the paper's regulariser
 lambda ||v + v'|| with its second forward pass, costs half of every step on the `cpu` preset
 (0.81 s against 0.44 s per step) and gives nothing measurable in validation EPE at 2000 steps
 (1.390 with it, 1.407 without). This asks whether the seconds it frees, spent on more steps, move
-Table 2 towards issue 13's goals. The learning rate decays x0.7 every STEPS / 6 steps, so the
-schedule over the run is the preset's (x0.7 every 500 of 3000). Trained by `Reproduction.model` as
-`reproduce` would (validation every 250 steps on the held-out training shapes, never the test
-split), in /work/runs/long/long/synthshapes40/<f3d|meta_v128>_nocycle_s<STEPS>[_seed<SEED>]
-(seed 0 when SEED is left out, as for Table 2's first models); started again, it resumes from its
+Tables 2 and 4 towards issue 13's goals. The learning rate decays so that the schedule over the
+run is the preset's, stretched (x0.7 every STEPS / 6 steps; the preset has x0.7 every 500 of
+3000). Trained by `Reproduction.model` as `reproduce` would (validated 12 times on the held-out
+training shapes or the 20 validation scenes, never the test split), in
+/work/runs/long/long/<synthshapes40|flyingshapes3d>/<f3d|meta_v128>_nocycle_s<STEPS>[_seed<SEED>]
+(seed 0 when SEED is left out, as for the shipped models); started again, it resumes from its
 checkpoint.
 """
 
@@ -23,16 +24,19 @@ import torch
 from metareg.reproduce.runner import Reproduction
 
 torch.set_num_threads(1)
-model, steps = sys.argv[1], int(sys.argv[2])
-seed = int(sys.argv[3]) if len(sys.argv) > 3 else 0
+scenes = "--scenes" in sys.argv
+args = [a for a in sys.argv[1:] if a != "--scenes"]
+model, steps = args[0], int(args[1])
+seed = int(args[2]) if len(args) > 2 else 0
 r = Reproduction("long", data_root="/work/data", runs="/work/runs/long")
-c = r.config(meta=model == "ours", task="shapes", seed=seed)
-decay_steps = c.train.lr_decay_steps * steps // r.p.steps
+c = r.config(meta=model == "ours", task="scenes" if scenes else "shapes", seed=seed)
+# c.train.steps is the preset's steps for this task (3000 for both today)
+decay_steps = c.train.lr_decay_steps * steps // c.train.steps
 c = dataclasses.replace(
     c,
     train=dataclasses.replace(c.train, steps=steps, lr_decay_steps=decay_steps),
     loss=dataclasses.replace(c.loss, cycle_weight=0.0),
 ).validate()
 name = ("f3d" if model == "f3d" else "meta_v128") + f"_nocycle_s{steps}" + (f"_seed{seed}" if seed else "")
-r.model(name, "synthshapes40", c)
+r.model(name, "flyingshapes3d" if scenes else "synthshapes40", c)
 print("done", name, r.trained)
