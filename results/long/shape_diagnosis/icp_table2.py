@@ -4,9 +4,9 @@ learned models' rows: what a user would pick instead, on the same pairs.
     python results/long/shape_diagnosis/icp_table2.py [--data-root /work/data]
 
 Point-to-point ICP from the identity (`metareg.core.baselines.icp`, 50 iterations, tolerance
-1e-5, the settings of Tables 4 and 5), evaluated by the same `Reproduction.evaluate` and the same splits and
-point count as `reproduce table2 --preset long` uses for F3D and ours. Prints one row per method
-in the tables' format.
+1e-5, the settings of Tables 4 and 5), evaluated by the same `Reproduction.evaluate`, splits and
+point count as `reproduce table2 --preset long` uses for F3D and ours. Prints one row per
+method in the tables' format.
 """
 
 import argparse
