@@ -1,5 +1,6 @@
-"""A `long` run without the cycle-consistency term, for twice the steps in about the same hours:
-Table 2's shape recipe, or with --scenes Table 4's scene recipe.
+"""A `long` run without the cycle-consistency term, for more steps in about the same hours:
+Table 2's shape recipe (6000 steps fill the 3000-step hours), or with --scenes Table 4's scene
+recipe (4500 do: a 2048-point scene step saves 35-39 % without the term, a shape step half).
 
     python results/long/shape_diagnosis/no_cycle/no_cycle_run.py f3d|ours STEPS [SEED] [--scenes]
 
