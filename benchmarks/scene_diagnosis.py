@@ -33,7 +33,11 @@ holding only its centre gives the set conv no geometry to describe.
 ``bounds``: what one motion per scene explains, on the 20 validation scenes: the EPE of the
 zero flow, of the best constant flow (the per-axis median of the true flow) and of the best
 rigid motion (least-squares fit to the true flow), each over the valid points. A model that
-only finds the scene's dominant motion reaches the middle number.
+only finds the scene's dominant motion reaches the middle number. Beside it, that constant
+flow's training loss with the paper's cycle term: a model that does not yet tell the two frames
+apart predicts the same c for (S + c, S), so v' = v = c and the term adds lambda |c + c| =
+2 lambda |c| (lambda = the preset's ``loss.cycle_weight``) to the flow term's EPE; where that
+sum is not below the zero flow's, the easiest partial solution gains nothing.
 
 ``pairs``: a trained checkpoint on 16 validation scenes in one batch, in training mode (batch
 statistics): for the input of every batch norm of the learner, each pair's spread over its
@@ -268,19 +272,23 @@ def bounds(data_root: str) -> None:
     config = r.config(meta=False, task="scenes")
     _, val, _ = r.data(r.p.scenes, config)
     torch.manual_seed(0)
-    zero, constant, rigid = [], [], []
+    zero, constant, rigid, cycled = [], [], [], []
+    lam = config.loss.cycle_weight
     for i in range(len(val)):
         item = val[i]
         p, flow = (item[k][item["mask"]].double().numpy() for k in ("source", "flow"))
         zero.append(np.linalg.norm(flow, axis=1).mean())
-        constant.append(np.linalg.norm(flow - np.median(flow, axis=0), axis=1).mean())
+        c = np.median(flow, axis=0)
+        constant.append(np.linalg.norm(flow - c, axis=1).mean())
+        cycled.append(constant[-1] + 2 * lam * np.linalg.norm(c))
         R, t = kabsch(p, p + flow)
         rigid.append(np.linalg.norm(p @ R.T + t - p - flow, axis=1).mean())
     mean = lambda v: float(np.mean(v))  # noqa: E731
     print(
         f"{len(val)} validation scenes, {config.train.num_points} points: EPE of the zero flow "
         f"{mean(zero):.4f}, the best constant flow {mean(constant):.4f}, the best rigid motion "
-        f"{mean(rigid):.4f}"
+        f"{mean(rigid):.4f}; the best constant flow's loss with the cycle term (lambda {lam}) "
+        f"{mean(cycled):.4f}"
     )
 
 
