@@ -6,10 +6,11 @@ Presets of a reproduction:
     quick  embedded synthetic data, the ``cpu`` model preset, a short schedule (Table 2 in about
            15 minutes on two CPU cores). What a laptop can check.
     long   embedded data, the ``cpu`` model with the learning study's recipe (a flow embedding
-           over all 64 frame-2 centres, lr x0.7 every 500 steps), 3000 steps: at most three hours
-           per model on two slow cores, two side by side; three seeds for Table 2; scene-flow
-           models at 2048 points per frame (3000 steps too, though a step there costs twice as
-           much: 2-2.9 h per model on the AMD EPYC machine).
+           over all 64 frame-2 centres, lr x0.7 every sixth of the run): rigid-shape models for
+           6000 steps without the paper's cycle-consistency term (its second forward pass buys
+           twice the steps; 0.8-1.4 h per model on the AMD EPYC 2-core machine, two side by
+           side), three seeds for Table 2; scene-flow models at 2048 points per frame for 3000
+           steps with the term (2-2.9 h per model there). At most three hours per model.
            ``--ship`` puts its trained models into ``metareg/pretrained/long``, from where they
            are reused unless ``--retrain``.
     paper  the real datasets, the ``paper`` model preset and its full schedule (for a GPU).

@@ -28,16 +28,27 @@ class ReproductionPreset:
     shape_config: dict | None = None
     scene_config: dict | None = None
     lr_decay: float = 0.7
-    # Steps of the scene-flow models when they differ from ``steps`` (None: the same).
+    # Steps of the scene-flow models and their learning-rate decay interval when they differ from
+    # ``steps`` and ``lr_decay_steps`` (None: the same).
     scene_steps: int | None = None
+    scene_lr_decay_steps: int | None = None
     # Folder under metareg/pretrained whose weights are reused (unless --retrain) for runs that are
     # not in the runs folder; `reproduce --ship` writes them there.
     shipped: str | None = None
 
 
 #: The `long` preset's rigid-shape models: the cpu preset with a flow embedding that sees every one of
-#: the 64 set-conv-2 centres of frame 2 (the cpu preset's 16 nearest miss most of a large motion).
-LONG_SHAPES = {"learner": {"fe_nsample": 64}}
+#: the 64 set-conv-2 centres of frame 2 (the cpu preset's 16 nearest miss most of a large motion), and
+#: without the paper's cycle-consistency term (lambda 0 instead of 0.3; a stated deviation from the
+#: paper's loss). The term's second forward pass costs half of every step, and in the learning study it
+#: gave nothing measurable in validation EPE at 2000 steps (1.390 with it, 1.407 without); the seconds
+#: it frees buy twice the steps (LONG_SHAPE_STEPS) in the same hours. On the held-out training shapes
+#: the three seeds' validation EPE at the end went from 1.06-1.09 (F3D) and 0.92-1.10 (ours) after 3000
+#: steps with the term to 0.91-1.00 and 0.76-0.84 after 6000 without it (results/long/README.md).
+LONG_SHAPES = {"learner": {"fe_nsample": 64}, "loss": {"cycle_weight": 0.0}}
+#: Their steps, lr x0.7 every sixth of them: 6000 took 0.78-1.20 h (F3D) and 0.91-1.36 h (ours), two
+#: side by side at one thread each on the AMD EPYC 2-core machine (2026-12-18).
+LONG_SHAPE_STEPS = 6000
 
 #: The `long` preset's scene-flow models see FlyingShapes3D at the paper's 2048 points per frame: at 512
 #: the point spacing (0.47 m) equals the median flow (0.45 m), so the flow is below what a frame-2 sampling
@@ -70,15 +81,14 @@ LONG_SCENE_STEPS = 3000
 REPRO_PRESETS = {
     "quick": ReproductionPreset("cpu", 600, 200, "synthshapes40", "flyingshapes3d", "kittilike", 8192),
     # What two CPU cores train in at most three hours per model, two models side by side (one
-    # thread each): 3000 steps at about 2.0 s (F3D) / 2.4 s (ours) per step, the two alone on the
-    # 2.0 GHz, 108-GFLOP/s 2-core machine of 2026-12-16: 1.7-2 h per model, with room for the
-    # slowdown when other work shares the cores (a faster machine of 229 GFLOP/s took 1.0-1.2 s).
-    # The learning study (results/study/README.md) chose the flow embedding over all 64 centres of
-    # frame 2 (EPE -21 % at 2000 steps) and the decay of the learning rate (-17 %).
+    # thread each; LONG_SHAPE_STEPS and LONG_SCENE_STEPS give the wall times). The learning study
+    # (results/study/README.md) chose the flow embedding over all 64 centres of frame 2 (EPE -21 %
+    # at 2000 steps), the decay of the learning rate (-17 %) and, for the shapes, dropping the
+    # cycle term for twice the steps.
     "long": ReproductionPreset(
         "cpu",
-        3000,
-        500,
+        LONG_SHAPE_STEPS,
+        LONG_SHAPE_STEPS // 6,
         "synthshapes40",
         "flyingshapes3d",
         "kittilike",
@@ -87,6 +97,7 @@ REPRO_PRESETS = {
         shape_config=LONG_SHAPES,
         scene_config=LONG_SCENES,
         scene_steps=LONG_SCENE_STEPS,
+        scene_lr_decay_steps=LONG_SCENE_STEPS // 6,
         shipped="long",
     ),
     "paper": ReproductionPreset(

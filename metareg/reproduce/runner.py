@@ -95,7 +95,11 @@ class Reproduction:
         train = dataclasses.replace(
             base.train,
             steps=self.p.scene_steps if task == "scenes" and self.p.scene_steps else self.p.steps,
-            lr_decay_steps=self.p.lr_decay_steps,
+            lr_decay_steps=(
+                self.p.scene_lr_decay_steps
+                if task == "scenes" and self.p.scene_lr_decay_steps
+                else self.p.lr_decay_steps
+            ),
             lr_decay=self.p.lr_decay,
             batch_size=self.p.batch_size or base.train.batch_size,
             seed=seed,
@@ -294,6 +298,21 @@ class Reproduction:
             progress=self.progress,
         )
 
+    def _schedule_note(self) -> str:
+        """Steps, learning-rate decay and cycle-term weight of the rigid-shape and the scene-flow
+        models, e.g. 'rigid shapes: 6000 training steps, lr x0.7 every 1000, cycle term lambda 0
+        (the paper: 0.3); scene flow: ...'."""
+        paper = LossConfig().cycle_weight
+        parts = []
+        for task, label in (("shapes", "rigid shapes"), ("scenes", "scene flow")):
+            c = self.config(meta=False, task=task)
+            t, lam = c.train, c.loss.cycle_weight
+            parts.append(
+                f"{label}: {t.steps} training steps, lr x{t.lr_decay} every {t.lr_decay_steps}, "
+                f"cycle term lambda {lam:g}" + (f" (the paper: {paper:g})" if lam != paper else "")
+            )
+        return "; ".join(parts)
+
     def write(self, table: str, rows: dict, notes: list[str], started: float) -> dict:
         paper = PAPER.get(table, {})
         md = [
@@ -307,13 +326,7 @@ class Reproduction:
             "## Settings",
             "",
             *[f"- {n}" for n in notes],
-            f"- model preset `{self.p.model}`, {self.p.steps} training steps"
-            + (
-                f" ({self.p.scene_steps} for the scene-flow models)"
-                if self.p.scene_steps and self.p.scene_steps != self.p.steps
-                else ""
-            )
-            + f", lr decay x{self.p.lr_decay} every {self.p.lr_decay_steps} steps",
+            f"- model preset `{self.p.model}`; " + self._schedule_note(),
             f"- compute: {self.device} ({platform.processor() or platform.machine()}, "
             f"{torch.get_num_threads()} threads, trainings in up to {self.jobs} processes), "
             f"torch {torch.__version__}, "

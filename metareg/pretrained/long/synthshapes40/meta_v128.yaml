@@ -74,19 +74,21 @@ meta:
   - fe.*
   - su*
   full_max_params: 250000000
+  pair_scale: false
 loss:
   flow_weight: 1.0
-  cycle_weight: 0.3
+  cycle_weight: 0.0
   chamfer_weight: 0.0
   recon_weight: 1.0
   kl_weight: 0.001
+  theta_weight: 0.0
 train:
   num_points: 512
   batch_size: 16
   lr: 0.001
   lr_decay: 0.7
-  lr_decay_steps: 500
-  steps: 3000
+  lr_decay_steps: 1000
+  steps: 6000
   seed: 0
   bn_freeze_step: 0
 chunk_bytes: 268435456
