@@ -350,7 +350,7 @@ def curves(out: str, runs: list[str]) -> None:
     ax.text(ax.get_xlim()[0], 0.336, " ICP, validation 0.336", va="bottom", fontsize=8)
     ax.set_xlabel("step (batch 16, 2048 points per frame)")
     ax.set_ylabel("EPE (m)")
-    ax.set_title("FlyingShapes3D, F3D of the long preset and its variants")
+    ax.set_title("FlyingShapes3D, scene runs of the long preset and its variants")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
