@@ -5,7 +5,7 @@
     python benchmarks/scene_diagnosis.py predict --data-root /work/data \
         --checkpoint /work/runs/long/long/flyingshapes3d/f3d/checkpoint.pt
     python benchmarks/scene_diagnosis.py occupancy --data-root /work/data [--radius 1.5 3 6 12]
-    python benchmarks/scene_diagnosis.py bounds --data-root /work/data
+    python benchmarks/scene_diagnosis.py bounds --data-root /work/data [--dataset synthshapes40]
     python benchmarks/scene_diagnosis.py pairs --data-root /work/data \
         --checkpoint metareg/pretrained/long/flyingshapes3d/meta_v128.pt [--dataset synthshapes40_posed]
     python benchmarks/scene_diagnosis.py theta --data-root /work/data \
@@ -36,8 +36,9 @@ rigid motion (least-squares fit to the true flow), each over the valid points. A
 only finds the scene's dominant motion reaches the middle number. Beside it, that constant
 flow's training loss with the paper's cycle term: a model that does not yet tell the two frames
 apart predicts the same c for (S + c, S), so v' = v = c and the term adds lambda |c + c| =
-2 lambda |c| (lambda = the preset's ``loss.cycle_weight``) to the flow term's EPE; where that
-sum is not below the zero flow's, the easiest partial solution gains nothing.
+2 lambda |c| (the paper's lambda, 0.3) to the flow term's EPE; where that sum is not below the
+zero flow's, the easiest partial solution gains nothing. ``--dataset synthshapes40``: the same on
+the held-out training shapes.
 
 ``pairs``: a trained checkpoint on 16 validation scenes in one batch, in training mode (batch
 statistics): for the input of every batch norm of the learner, each pair's spread over its
@@ -265,15 +266,17 @@ def theta(checkpoint: str, dataset: str | None, data_root: str, count: int = 16)
     )
 
 
-def bounds(data_root: str) -> None:
+def bounds(data_root: str, dataset: str | None = None) -> None:
+    from metareg.core.config import LossConfig
     from metareg.refine import kabsch
 
     r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
-    config = r.config(meta=False, task="scenes")
-    _, val, _ = r.data(r.p.scenes, config)
+    name = dataset or r.p.scenes
+    config = r.config(meta=False, task="scenes" if name == r.p.scenes else "shapes")
+    _, val, _ = r.data(name, config)
     torch.manual_seed(0)
     zero, constant, rigid, cycled = [], [], [], []
-    lam = config.loss.cycle_weight
+    lam = LossConfig().cycle_weight  # the paper's lambda, whatever the preset trains with
     for i in range(len(val)):
         item = val[i]
         p, flow = (item[k][item["mask"]].double().numpy() for k in ("source", "flow"))
@@ -285,7 +288,7 @@ def bounds(data_root: str) -> None:
         rigid.append(np.linalg.norm(p @ R.T + t - p - flow, axis=1).mean())
     mean = lambda v: float(np.mean(v))  # noqa: E731
     print(
-        f"{len(val)} validation scenes, {config.train.num_points} points: EPE of the zero flow "
+        f"{name}, {len(val)} validation pairs, {config.train.num_points} points: EPE of the zero flow "
         f"{mean(zero):.4f}, the best constant flow {mean(constant):.4f}, the best rigid motion "
         f"{mean(rigid):.4f}; the best constant flow's loss with the cycle term (lambda {lam}) "
         f"{mean(cycled):.4f}"
@@ -365,7 +368,9 @@ def main() -> None:
     )
     p.add_argument("--radius", type=float, nargs=4, help="occupancy: radii of set conv 1-4")
     p.add_argument("--data-root", default="data")
-    p.add_argument("--dataset", help="pairs, theta: a named dataset other than the long preset's scenes")
+    p.add_argument(
+        "--dataset", help="pairs, theta, bounds: a named dataset other than the long preset's scenes"
+    )
     p.add_argument("--steps", type=int, default=150, help="fit: training steps (150)")
     p.add_argument("--lr", type=float, default=1e-3, help="fit: Adam's learning rate (1e-3)")
     p.add_argument("--checkpoint", help="predict, pairs: the scene model's checkpoint")
@@ -383,7 +388,7 @@ def main() -> None:
             p.error("curves needs --out")
         curves(a.out, a.changes)
     elif a.check == "bounds":
-        bounds(a.data_root)
+        bounds(a.data_root, a.dataset)
     elif a.check == "occupancy":
         occupancy(a.data_root, a.radius)
     elif a.check == "variant":
