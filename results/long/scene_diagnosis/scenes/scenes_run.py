@@ -15,7 +15,7 @@ again, it resumes from its checkpoint.
 
 --no-cycle drops the cycle-consistency term and stretches the learning-rate decay to the steps
 (x0.7 every STEPS / 6), as `results/long/shape_diagnosis/no_cycle/no_cycle_run.py --scenes` does
-on the 180 scenes: there the models left the zero flow within 300 steps instead of 1000-2000, but
+on the 180 scenes: there the models left the zero flow within 500 steps instead of 1000-2000, but
 over-fitted (F3D's training EPE 0.185 against validation 0.395 at step 3000; with the term 0.257
 and 0.307). More scenes are the plain answer to over-fitting, and with the term the 1800-scene
 runs never left the zero flow.
