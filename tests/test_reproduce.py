@@ -56,6 +56,9 @@ def test_seeds_verdict_shipping_and_reuse_of_shipped_models(tmp_path, monkeypatc
         (rows["F3D (seed 0)"]["epe"] + rows["F3D (seed 1)"]["epe"]) / 2
     )
     assert rows["F3D (seed 0)"]["epe"] != rows["F3D (seed 1)"]["epe"]  # the seed is really different
+    # the mean row counts the pairs of one evaluation, as the seed rows do
+    assert rows["F3D"]["num_samples"] == rows["F3D (seed 0)"]["num_samples"] == 8
+    assert isinstance(rows["F3D"]["num_samples"], int)
     assert any(n.startswith("verdict: mean EPE F3D - ours") for n in first["notes"])
     # Seed 0 is shipped: weights only, with its configuration and logs; seed 1 is not.
     folder = shipped / "synthshapes40"

@@ -39,7 +39,12 @@ def _table2_models(r: Reproduction, seeds: int = 1):
 
 def _mean_rows(per_seed: list[dict]) -> dict:
     keys = [k for k, v in per_seed[0].items() if isinstance(v, (int, float))]
-    return {k: sum(r[k] for r in per_seed) / len(per_seed) for k in keys}
+    rows = {k: sum(r[k] for r in per_seed) / len(per_seed) for k in keys}
+    # counts (pairs evaluated, pairs ignored) are the same for every seed: kept as counts, not means
+    for k in keys:
+        if all(isinstance(r[k], int) and r[k] == per_seed[0][k] for r in per_seed):
+            rows[k] = per_seed[0][k]
+    return rows
 
 
 def _spread_notes(epe: dict[str, list[float]]) -> list[str]:
