@@ -2,7 +2,7 @@
 
     python data_scripts/generate_synthetic.py --root /work/data_big --only flyingshapes3d \
         --scenes-train 2000 --scenes-test 50
-    python results/long/scene_diagnosis/scenes/scenes_run.py f3d|ours 2000 STEPS [--no-cycle]
+    python results/long/scene_diagnosis/scenes/scenes_run.py f3d|ours|em|lm 2000 STEPS [--no-cycle]
 
 The preset's scene runs see 180 training scenes (the embedded set's 200, every 10th held out) and
 over-fit by 3000 steps (results/long/README.md, "Three thousand steps"). Scene i of a split depends
@@ -10,8 +10,9 @@ only on (seed, split, i), so the larger set holds the embedded set's 200 trainin
 50 test scenes unchanged, and its first 20 held-out scenes (9, 19, ..., 199) are the embedded
 set's 20 validation scenes: validating on those 20 only keeps the curves comparable with the
 180-scene runs. Trained by `Reproduction.model` as `reproduce` would, in
-/work/runs/long_scenes/long/flyingshapes3d/<f3d|meta_v128>_n<SCENES>_s<STEPS>[_nocycle]; started
-again, it resumes from its checkpoint.
+/work/runs/long_scenes/long/flyingshapes3d/<f3d|meta_v128|em|lm>_n<SCENES>_s<STEPS>[_nocycle]; started
+again, it resumes from its checkpoint. em and lm are Table 4's FlowNet3D ablations (early and late
+mixture), trained on the same scenes for the same recipe.
 
 --no-cycle drops the cycle-consistency term and stretches the learning-rate decay to the steps
 (x0.7 every STEPS / 6), as `results/long/shape_diagnosis/no_cycle/no_cycle_run.py --scenes` does
@@ -35,7 +36,8 @@ model, scenes, steps = args[0], int(args[1]), int(args[2])
 r = Reproduction("long", data_root="/work/data_big", runs="/work/runs/long_scenes")
 # the larger set's sizes, and validation on the 20 scenes the 180-scene runs were validated on
 r.p = dataclasses.replace(r.p, sizes={"flyingshapes3d": (scenes, 50)}, eval_limit=20)
-c = r.config(meta=model == "ours", task="scenes")
+architecture = {"em": "early_mixture", "lm": "late_mixture"}.get(model, "flownet3d")
+c = r.config(meta=model == "ours", architecture=architecture, task="scenes")
 if no_cycle:
     decay_steps = c.train.lr_decay_steps * steps // c.train.steps
     c = dataclasses.replace(
@@ -45,6 +47,6 @@ if no_cycle:
     ).validate()
 else:
     c = dataclasses.replace(c, train=dataclasses.replace(c.train, steps=steps)).validate()
-name = ("f3d" if model == "f3d" else "meta_v128") + f"_n{scenes}_s{steps}" + ("_nocycle" if no_cycle else "")
+name = {"ours": "meta_v128"}.get(model, model) + f"_n{scenes}_s{steps}" + ("_nocycle" if no_cycle else "")
 r.model(name, "flyingshapes3d", c)
 print("done", name, r.trained)
