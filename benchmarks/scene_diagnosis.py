@@ -5,7 +5,8 @@
     python benchmarks/scene_diagnosis.py predict --data-root /work/data \
         --checkpoint /work/runs/long/long/flyingshapes3d/f3d/checkpoint.pt
     python benchmarks/scene_diagnosis.py occupancy --data-root /work/data [--radius 1.5 3 6 12]
-    python benchmarks/scene_diagnosis.py bounds --data-root /work/data [--dataset synthshapes40]
+    python benchmarks/scene_diagnosis.py bounds --data-root /work/data [--dataset synthshapes40] \
+        [--split test]
     python benchmarks/scene_diagnosis.py pairs --data-root /work/data \
         --checkpoint metareg/pretrained/long/flyingshapes3d/meta_v128.pt [--dataset synthshapes40_posed]
     python benchmarks/scene_diagnosis.py theta --data-root /work/data \
@@ -38,7 +39,8 @@ flow's training loss with the paper's cycle term: a model that does not yet tell
 apart predicts the same c for (S + c, S), so v' = v = c and the term adds lambda |c + c| =
 2 lambda |c| (the paper's lambda, 0.3) to the flow term's EPE; where that sum is not below the
 zero flow's, the easiest partial solution gains nothing. ``--dataset synthshapes40``: the same on
-the held-out training shapes.
+the held-out training shapes. ``--split test``: the same on the test scenes, a reference beside
+the zero flow and ICP for reported results (nothing is chosen on it).
 
 ``pairs``: a trained checkpoint on 16 validation scenes in one batch, in training mode (batch
 statistics): for the input of every batch norm of the learner, each pair's spread over its
@@ -266,14 +268,17 @@ def theta(checkpoint: str, dataset: str | None, data_root: str, count: int = 16)
     )
 
 
-def bounds(data_root: str, dataset: str | None = None) -> None:
+def bounds(data_root: str, dataset: str | None = None, split: str = "val") -> None:
     from metareg.core.config import LossConfig
     from metareg.refine import kabsch
 
     r = Reproduction("long", data_root=data_root, runs="/nonexistent", jobs=1)
     name = dataset or r.p.scenes
     config = r.config(meta=False, task="scenes" if name == r.p.scenes else "shapes")
-    _, val, _ = r.data(name, config)
+    _, val, test = r.data(name, config)
+    # the test split only as a reference for reported results (as the zero flow and ICP are), never
+    # for choosing anything
+    val = test if split == "test" else val
     torch.manual_seed(0)
     zero, constant, rigid, cycled = [], [], [], []
     lam = LossConfig().cycle_weight  # the paper's lambda, whatever the preset trains with
@@ -288,7 +293,8 @@ def bounds(data_root: str, dataset: str | None = None) -> None:
         rigid.append(np.linalg.norm(p @ R.T + t - p - flow, axis=1).mean())
     mean = lambda v: float(np.mean(v))  # noqa: E731
     print(
-        f"{name}, {len(val)} validation pairs, {config.train.num_points} points: EPE of the zero flow "
+        f"{name}, {len(val)} {'test' if split == 'test' else 'validation'} pairs, "
+        f"{config.train.num_points} points: EPE of the zero flow "
         f"{mean(zero):.4f}, the best constant flow {mean(constant):.4f}, the best rigid motion "
         f"{mean(rigid):.4f}; the best constant flow's loss with the cycle term (lambda {lam}) "
         f"{mean(cycled):.4f}"
@@ -371,6 +377,7 @@ def main() -> None:
     p.add_argument(
         "--dataset", help="pairs, theta, bounds: a named dataset other than the long preset's scenes"
     )
+    p.add_argument("--split", choices=["val", "test"], default="val", help="bounds: the split (val)")
     p.add_argument("--steps", type=int, default=150, help="fit: training steps (150)")
     p.add_argument("--lr", type=float, default=1e-3, help="fit: Adam's learning rate (1e-3)")
     p.add_argument("--checkpoint", help="predict, pairs: the scene model's checkpoint")
@@ -388,7 +395,7 @@ def main() -> None:
             p.error("curves needs --out")
         curves(a.out, a.changes)
     elif a.check == "bounds":
-        bounds(a.data_root, a.dataset)
+        bounds(a.data_root, a.dataset, a.split)
     elif a.check == "occupancy":
         occupancy(a.data_root, a.radius)
     elif a.check == "variant":
