@@ -33,6 +33,8 @@ torch.set_num_threads(1)
 no_cycle = "--no-cycle" in sys.argv
 args = [a for a in sys.argv[1:] if a != "--no-cycle"]
 model, scenes, steps = args[0], int(args[1]), int(args[2])
+if model not in ("f3d", "ours", "em", "lm"):
+    raise SystemExit(f"scenes_run.py: the model must be f3d, ours, em or lm, not '{model}'.")
 r = Reproduction("long", data_root="/work/data_big", runs="/work/runs/long_scenes")
 # the larger set's sizes, and validation on the 20 scenes the 180-scene runs were validated on
 r.p = dataclasses.replace(r.p, sizes={"flyingshapes3d": (scenes, 50)}, eval_limit=20)
