@@ -278,12 +278,12 @@ def bounds(data_root: str, dataset: str | None = None, split: str = "val") -> No
     _, val, test = r.data(name, config)
     # the test split only as a reference for reported results (as the zero flow and ICP are), never
     # for choosing anything
-    val = test if split == "test" else val
+    items = test if split == "test" else val
     torch.manual_seed(0)
     zero, constant, rigid, cycled = [], [], [], []
     lam = LossConfig().cycle_weight  # the paper's lambda, whatever the preset trains with
-    for i in range(len(val)):
-        item = val[i]
+    for i in range(len(items)):
+        item = items[i]
         p, flow = (item[k][item["mask"]].double().numpy() for k in ("source", "flow"))
         zero.append(np.linalg.norm(flow, axis=1).mean())
         c = np.median(flow, axis=0)
@@ -293,7 +293,7 @@ def bounds(data_root: str, dataset: str | None = None, split: str = "val") -> No
         rigid.append(np.linalg.norm(p @ R.T + t - p - flow, axis=1).mean())
     mean = lambda v: float(np.mean(v))  # noqa: E731
     print(
-        f"{name}, {len(val)} {'test' if split == 'test' else 'validation'} pairs, "
+        f"{name}, {len(items)} {'test' if split == 'test' else 'validation'} pairs, "
         f"{config.train.num_points} points: EPE of the zero flow "
         f"{mean(zero):.4f}, the best constant flow {mean(constant):.4f}, the best rigid motion "
         f"{mean(rigid):.4f}; the best constant flow's loss with the cycle term (lambda {lam}) "

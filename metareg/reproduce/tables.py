@@ -38,13 +38,15 @@ def _table2_models(r: Reproduction, seeds: int = 1):
 
 
 def _mean_rows(per_seed: list[dict]) -> dict:
-    keys = [k for k, v in per_seed[0].items() if isinstance(v, (int, float))]
-    rows = {k: sum(r[k] for r in per_seed) / len(per_seed) for k in keys}
+    first = per_seed[0]
+    keys = [k for k, v in first.items() if isinstance(v, (int, float))]
     # counts (pairs evaluated, pairs ignored) are the same for every seed: kept as counts, not means
-    for k in keys:
-        if all(isinstance(r[k], int) and r[k] == per_seed[0][k] for r in per_seed):
-            rows[k] = per_seed[0][k]
-    return rows
+    return {
+        k: first[k]
+        if all(isinstance(r[k], int) and r[k] == first[k] for r in per_seed)
+        else sum(r[k] for r in per_seed) / len(per_seed)
+        for k in keys
+    }
 
 
 def _spread_notes(epe: dict[str, list[float]]) -> list[str]:

@@ -17,6 +17,7 @@ import torch
 from metareg.core.metrics import fit_rigid
 from metareg.data.named import splits
 from metareg.engine.checkpoint import load_model
+from metareg.refine import rotation_angle_deg
 
 torch.set_num_threads(1)
 model = load_model(sys.argv[1])[0].eval()
@@ -24,8 +25,7 @@ _, _, test = splits("synthshapes40", "/work/data", num_points=model.config.train
 
 
 def angle(R: torch.Tensor, R_true: torch.Tensor) -> float:
-    c = (((R @ R_true.transpose(1, 2)).diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2).clamp(-1, 1)
-    return float(torch.rad2deg(torch.acos(c)))
+    return rotation_angle_deg((R[0] @ R_true.T).double().numpy())
 
 
 errors = [[] for _ in range(5)]
@@ -33,7 +33,7 @@ with torch.no_grad():
     for i in range(100):
         pair = test[i]
         src, tgt = pair["source"][None].float(), pair["target"][None].float()
-        R_true, _ = fit_rigid(src, src + pair["flow"][None].float())
+        R_true = pair["rotation"].float()
         moved, R_all = src.clone(), torch.eye(3)[None]
         errors[0].append(angle(R_all, R_true))
         for k in range(1, 5):
