@@ -2,11 +2,14 @@
 
     python data_scripts/generate_synthetic.py [--root data] [--only synthshapes40,flyingshapes3d,kittilike]
         [--shapes-train 100 --shapes-test 25] [--scenes-train 200 --scenes-test 50]
-        [--lidar-train 200 --lidar-test 50] [--seed 0] [--workers N] [--pictures]
+        [--lidar-train 0 --lidar-test 50] [--seed 0] [--workers N] [--pictures]
 
 Writes data/synthshapes40 (modelnet40_ply_hdf5_2048 layout), data/flyingshapes3d (FlowNet3D npz,
-TRAIN_* / TEST_*) and data/kittilike/{train,test} (kitti_rm_ground npz). --pictures also renders a
-category grid and one scene-flow picture per scene set next to the data.
+TRAIN_* / TEST_*) and data/kittilike/test (kitti_rm_ground npz) at the default sizes, which are the
+ones the commands generate on first use; a set of other sizes goes to a folder of its own,
+data/<name>_<train>x<test> (metareg.data.named.embedded_folder), where a preset asking for those
+sizes finds it. --pictures also renders a category grid and one scene-flow picture per scene set
+next to the data.
 
 Each set is written to <name>.partial first and replaces <name> only once it is complete
 (metareg.data.named.generate_embedded, which training runs use too).
@@ -19,7 +22,7 @@ import time
 
 import numpy as np
 
-from metareg.data.named import generate_embedded
+from metareg.data.named import EMBEDDED_SIZES, embedded_folder, generate_embedded
 
 ALL = ("synthshapes40", "flyingshapes3d", "kittilike")
 
@@ -28,12 +31,14 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--root", default="data")
     p.add_argument("--only", default=",".join(ALL), help="comma-separated subset of " + ", ".join(ALL))
-    p.add_argument("--shapes-train", type=int, default=100, help="SynthShapes40 train shapes per category")
-    p.add_argument("--shapes-test", type=int, default=25, help="SynthShapes40 test shapes per category")
-    p.add_argument("--scenes-train", type=int, default=200)
-    p.add_argument("--scenes-test", type=int, default=50)
-    p.add_argument("--lidar-train", type=int, default=200)
-    p.add_argument("--lidar-test", type=int, default=50)
+    # the defaults are the sizes the commands generate on first use (KITTI-like is test-only there)
+    shapes, scenes, lidar = (EMBEDDED_SIZES[n] for n in ALL)
+    p.add_argument("--shapes-train", type=int, default=shapes[0], help="train shapes per category")
+    p.add_argument("--shapes-test", type=int, default=shapes[1], help="test shapes per category")
+    p.add_argument("--scenes-train", type=int, default=scenes[0])
+    p.add_argument("--scenes-test", type=int, default=scenes[1])
+    p.add_argument("--lidar-train", type=int, default=lidar[0])
+    p.add_argument("--lidar-test", type=int, default=lidar[1])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--pictures", action="store_true")
@@ -43,12 +48,12 @@ def main(argv=None) -> int:
     if unknown:
         p.error(f"unknown dataset(s) {sorted(unknown)}; choose from {', '.join(ALL)}")
     for name in which:
-        out = os.path.join(a.root, name)
         sizes = {
             "synthshapes40": (a.shapes_train, a.shapes_test),
             "flyingshapes3d": (a.scenes_train, a.scenes_test),
             "kittilike": (a.lidar_train, a.lidar_test),
         }[name]
+        out = str(embedded_folder(name, a.root, sizes))
         t0 = time.time()
         generate_embedded(name, out, *sizes, seed=a.seed, workers=a.workers)
         use = {

@@ -237,19 +237,23 @@ def test_generated_by_the_data_script_is_not_generated_again(tmp_path, monkeypat
         raise AssertionError("ensure_embedded generated a set the data script had written")
 
     monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
-    assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike"
-    assert (tmp_path / "kittilike" / ".complete").read_text() == "0 1\n"
+    # 1 test scan is not the default 50: the set has a folder of its own, where asking for it finds it
+    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 1)) == tmp_path / "kittilike_0x1"
+    assert (tmp_path / "kittilike_0x1" / ".complete").read_text() == "0 1\n"
 
 
-def test_the_data_script_replaces_a_set_and_an_interrupted_run_leaves_the_old_one(tmp_path, monkeypatch):
-    """Generating a set again with other sizes leaves exactly the new set (before, the old set's
-    extra files stayed beside it); a run interrupted half-way leaves the old, complete set as it
-    was (before, its .complete marker stayed beside partly rewritten files and was trusted)."""
+def test_a_set_generated_again_replaces_the_old_one_and_an_interrupted_run_leaves_it(tmp_path, monkeypatch):
+    """Generating a set again in its folder with other sizes leaves exactly the new set (before,
+    the old set's extra files stayed beside it); a run of the data script interrupted half-way
+    leaves the old, complete set as it was (before, its .complete marker stayed beside partly
+    rewritten files and was trusted)."""
+    from metareg.data import named
+
+    folder = tmp_path / "kittilike_0x1"
+    named.generate_embedded("kittilike", folder, 0, 2, workers=1)
+    assert sorted(p.name for p in (folder / "test").iterdir()) == ["000000.npz", "000001.npz"]
     script = _data_script()
     args = ["--root", str(tmp_path), "--only", "kittilike", "--lidar-train", "0", "--workers", "1"]
-    folder = tmp_path / "kittilike"
-    assert script.main([*args, "--lidar-test", "2"]) == 0
-    assert sorted(p.name for p in (folder / "test").iterdir()) == ["000000.npz", "000001.npz"]
     assert script.main([*args, "--lidar-test", "1"]) == 0
     assert sorted(p.name for p in (folder / "test").iterdir()) == ["000000.npz"]
     assert (folder / ".complete").read_text() == "0 1\n"
@@ -262,7 +266,7 @@ def test_the_data_script_replaces_a_set_and_an_interrupted_run_leaves_the_old_on
 
     monkeypatch.setattr("metareg.data.generate_kittilike", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        script.main([*args, "--lidar-test", "3", "--seed", "1"])
+        script.main([*args, "--lidar-test", "1", "--seed", "1"])
     assert (folder / ".complete").read_text() == "0 1\n"
     assert (folder / "test" / "000000.npz").read_bytes() == before
     assert sorted(p.name for p in (folder / "test").iterdir()) == ["000000.npz"]
@@ -289,7 +293,7 @@ def test_two_processes_generate_an_embedded_set_once(tmp_path):
     outputs = [p.communicate(timeout=120)[0] for p in procs]
     assert all(p.returncode == 0 for p in procs)
     assert sum("generating the embedded kittilike" in out for out in outputs) == 1
-    assert len(list((tmp_path / "kittilike").rglob("*.npz"))) == 1
+    assert len(list((tmp_path / "kittilike_0x1").rglob("*.npz"))) == 1
 
 
 def test_a_set_of_other_sizes_is_refused_not_used(tmp_path, monkeypatch):
@@ -309,6 +313,29 @@ def test_a_set_of_other_sizes_is_refused_not_used(tmp_path, monkeypatch):
     assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike"  # no sizes: any
     with pytest.raises(ValueError, match=r"kittilike.*0 training / 2 test items, but 0 / 50 were asked"):
         named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50))
+
+
+def test_sets_of_other_sizes_lie_beside_the_default_one(tmp_path, monkeypatch):
+    """One data root serves every preset: a set of other than the default sizes (the tiny
+    preset's, a 2000-scene set) has a folder of its own instead of being refused or taking the
+    default set's place; asking for no sizes finds the default set."""
+    from metareg.data import named
+
+    def must_not_run(*a, **k):
+        raise AssertionError("ensure_embedded generated a set that was already there")
+
+    for folder, sizes in (("kittilike", (0, 50)), ("kittilike_0x2", (0, 2))):
+        (tmp_path / folder).mkdir()
+        named.mark_complete(tmp_path / folder, *sizes)
+    monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
+    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 2)) == tmp_path / "kittilike_0x2"
+    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50)) == tmp_path / "kittilike"
+    assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike"
+    # the posed shapes are the same set as synthshapes40, in the same folder
+    assert named.embedded_folder("synthshapes40_posed", tmp_path, (2, 1)) == tmp_path / "synthshapes40_2x1"
+    assert named.embedded_folder("flyingshapes3d", tmp_path, (200, 50)) == tmp_path / "flyingshapes3d"
+    big = named.embedded_folder("flyingshapes3d", tmp_path, (2000, 50))
+    assert big == tmp_path / "flyingshapes3d_2000x50"
 
 
 def test_reproduce_asks_for_its_preset_sizes():

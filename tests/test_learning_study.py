@@ -32,14 +32,20 @@ def test_every_variant_writes_a_valid_configuration_with_its_change(tmp_path):
 
 def test_a_shapes_per_category_variant_trains_on_a_set_of_its_own_size(tmp_path, monkeypatch):
     asked = []
-    monkeypatch.setattr(
-        named, "ensure_embedded", lambda name, root, sizes=None: asked.append((name, root, sizes))
-    )
+
+    def generate(name, folder, n_train, n_test):  # what generate_embedded leaves, without the shapes
+        asked.append((name, folder, n_train, n_test))
+        folder.mkdir(parents=True)
+        named.mark_complete(folder, n_train, n_test)
+
+    monkeypatch.setattr(named, "generate_embedded", generate)
     cmd = study._command("shapes30", tmp_path, str(tmp_path / "data"), 250)
+    # the set lies where the train command, which asks for no sizes, looks: <its data root>/synthshapes40
     assert _arg(cmd, "--data-root") == str(tmp_path / "data" / "shapes30")
-    assert asked == [
-        ("synthshapes40", tmp_path / "data" / "shapes30", (30, named.EMBEDDED_SIZES["synthshapes40"][1]))
-    ]
+    n_test = named.EMBEDDED_SIZES["synthshapes40"][1]
+    assert asked == [("synthshapes40", tmp_path / "data" / "shapes30" / "synthshapes40", 30, n_test)]
+    study._command("shapes30", tmp_path, str(tmp_path / "data"), 250)
+    assert len(asked) == 1  # generated once
     # the configuration is the base run's: only the data differ
     assert (tmp_path / "shapes30" / "study.yaml").read_text() == _base_yaml(tmp_path)
 

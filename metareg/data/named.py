@@ -2,7 +2,8 @@
 
     train, val, test = splits("synthshapes40", root="data")
 
-Embedded sets (generated into ``root/<name>`` on first use, deterministic by seed):
+Embedded sets (generated into ``root/<name>`` on first use, deterministic by seed; a set of other
+than its default sizes into ``root/<name>_<train>x<test>``, see :func:`embedded_folder`):
 ``synthshapes40`` (ModelNet40's HDF5 layout), ``flyingshapes3d`` (FlowNet3D's FlyingThings3D
 npz), ``kittilike`` (FlowNet3D's kitti_rm_ground npz). Real sets read from ``root/<folder>``:
 ``modelnet40`` (``modelnet40_ply_hdf5_2048``), ``flyingthings3d``
@@ -22,7 +23,16 @@ from pathlib import Path
 
 from torch.utils.data import Dataset, Subset
 
-__all__ = ["DATASETS", "splits", "ensure_embedded", "generate_embedded", "mark_complete", "EMBEDDED_SIZES"]
+__all__ = [
+    "DATASETS",
+    "splits",
+    "ensure_embedded",
+    "embedded_folder",
+    "check_sizes",
+    "generate_embedded",
+    "mark_complete",
+    "EMBEDDED_SIZES",
+]
 
 #: name -> (kind, folder under root, embedded?)
 DATASETS = {
@@ -47,6 +57,23 @@ def _folder(name: str, root: str | os.PathLike) -> Path:
     if name not in DATASETS:
         raise ValueError(f"Unknown dataset '{name}'; expected one of {', '.join(DATASETS)}.")
     return Path(root) / DATASETS[name][1]
+
+
+def embedded_folder(name: str, root: str | os.PathLike, sizes: tuple[int, int] | None = None) -> Path:
+    """The folder of the embedded set ``name`` of ``sizes`` (train, test) under ``root``.
+
+    ``root/<name>`` holds the set of its default sizes (:data:`EMBEDDED_SIZES`; also where
+    ``sizes=None`` looks, whatever it holds); a set of other sizes has a folder of its own,
+    ``root/<name>_<train>x<test>``, so that one data root serves every preset: the tiny preset's
+    10 scenes, the quick preset's 200 and a 2000-scene set lie side by side instead of one being
+    refused where another is. A default folder holding exactly the sizes asked for (one made by
+    hand, or by earlier versions) is used as it is.
+    """
+    folder = _folder(name, root)
+    base = name.replace("_posed", "")
+    if sizes is None or tuple(sizes) == EMBEDDED_SIZES.get(base) or _held(folder) == tuple(sizes):
+        return folder
+    return folder.with_name(f"{folder.name}_{sizes[0]}x{sizes[1]}")
 
 
 #: The file whose presence says an embedded set was generated completely (its text: the sizes).
@@ -102,12 +129,18 @@ def _generation_lock(folder: Path):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def _check_sizes(folder: Path, name: str, sizes: tuple[int, int] | None) -> Path:
+def _held(folder: Path) -> tuple[int, ...] | None:
+    """The sizes of the complete set in ``folder`` (None: none there)."""
+    marker = folder / MARKER
+    return tuple(int(n) for n in marker.read_text().split()) if marker.exists() else None
+
+
+def check_sizes(folder: Path, name: str, sizes: tuple[int, int] | None) -> Path:
     """``folder`` if the set generated there has the ``sizes`` asked for (None: any sizes)."""
-    held = tuple(int(n) for n in (folder / MARKER).read_text().split())
+    held = _held(folder)
     if sizes is not None and held != tuple(sizes):
-        # e.g. the tiny preset's 10 scenes where the quick preset wants 200: used silently, a run
-        # would train and report on a set of another size
+        # e.g. a set generated with other sizes into the default folder by hand: used silently,
+        # a run would train and report on a set of another size
         raise ValueError(
             f"{folder} holds an embedded {name} set of {held[0]} training / {held[1]} test items, "
             f"but {sizes[0]} / {sizes[1]} were asked for: use another data root, or delete the "
@@ -121,11 +154,14 @@ def ensure_embedded(
 ) -> Path:
     """The folder of an embedded dataset, generating it first if it is not there yet.
 
-    ``sizes`` (train, test) are the sizes to generate (None: :data:`EMBEDDED_SIZES`); a set already
-    there with other sizes is refused (ValueError) when sizes are given, used when they are not.
+    ``sizes`` (train, test) are the sizes to generate (None: :data:`EMBEDDED_SIZES`), in the folder
+    :func:`embedded_folder` gives; a set already there with other sizes (made by hand) is refused
+    (ValueError) when sizes are given, used when they are not.
     """
-    folder = _folder(name, root)
+    folder = _folder(name, root)  # (refuses an unknown name)
     kind, _, embedded = DATASETS[name]
+    if embedded:
+        folder = embedded_folder(name, root, sizes)
     if kind == "posed":
         kind = "modelnet"
         name = name.replace("_posed", "")
@@ -140,12 +176,12 @@ def ensure_embedded(
             )
         return folder
     if (folder / MARKER).exists():
-        return _check_sizes(folder, name, sizes)
+        return check_sizes(folder, name, sizes)
     n_train, n_test = sizes or EMBEDDED_SIZES[name]
     with _generation_lock(folder):
         # another process may have generated it while this one waited for the lock
         if (folder / MARKER).exists():
-            return _check_sizes(folder, name, sizes)
+            return check_sizes(folder, name, sizes)
         print(f"generating the embedded {name} dataset into {folder} (once) ...", flush=True)
         generate_embedded(name, folder, n_train, n_test)
     return folder
