@@ -119,17 +119,15 @@ def _data_root(name: str, data_root: str) -> str:
     :data:`SHAPES_PER_CATEGORY` a folder in it holding a set of that size (generated if missing)."""
     if name not in SHAPES_PER_CATEGORY:
         return data_root
-    from metareg.data.named import EMBEDDED_SIZES, MARKER, check_sizes, generate_embedded
+    from metareg.data.named import EMBEDDED_SIZES, generate_once
 
     n = SHAPES_PER_CATEGORY[name]
     sizes = (n, EMBEDDED_SIZES["synthshapes40"][1])
     root = Path(data_root) / f"shapes{n}"
     print(f"{time.strftime('%H:%M:%S')} {name}: SynthShapes40, {n} training shapes per category, in {root}")
-    # in root/synthshapes40, where the train command (which asks for no sizes) looks
-    folder = root / "synthshapes40"
-    if not (folder / MARKER).exists():
-        generate_embedded("synthshapes40", folder, *sizes)
-    check_sizes(folder, "synthshapes40", sizes)  # refuses a set of other sizes there
+    # in root/synthshapes40, where the train command (which asks for no sizes) looks; a set of
+    # other sizes there is refused
+    generate_once("synthshapes40", root / "synthshapes40", sizes)
     return str(root)
 
 

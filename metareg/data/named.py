@@ -28,7 +28,7 @@ __all__ = [
     "splits",
     "ensure_embedded",
     "embedded_folder",
-    "check_sizes",
+    "generate_once",
     "generate_embedded",
     "mark_complete",
     "EMBEDDED_SIZES",
@@ -135,7 +135,7 @@ def _held(folder: Path) -> tuple[int, ...] | None:
     return tuple(int(n) for n in marker.read_text().split()) if marker.exists() else None
 
 
-def check_sizes(folder: Path, name: str, sizes: tuple[int, int] | None) -> Path:
+def _check_sizes(folder: Path, name: str, sizes: tuple[int, int] | None) -> Path:
     """``folder`` if the set generated there has the ``sizes`` asked for (None: any sizes)."""
     held = _held(folder)
     if sizes is not None and held != tuple(sizes):
@@ -175,13 +175,20 @@ def ensure_embedded(
                 f"or use its embedded stand-in."
             )
         return folder
+    return generate_once(name, folder, sizes)
+
+
+def generate_once(name: str, folder: Path, sizes: tuple[int, int] | None = None) -> Path:
+    """``folder`` holding the embedded set ``name`` of ``sizes`` (None: :data:`EMBEDDED_SIZES`),
+    generated there unless it is complete already (then checked with :func:`_check_sizes`); one
+    process generates while others started at once wait for it."""
     if (folder / MARKER).exists():
-        return check_sizes(folder, name, sizes)
+        return _check_sizes(folder, name, sizes)
     n_train, n_test = sizes or EMBEDDED_SIZES[name]
     with _generation_lock(folder):
         # another process may have generated it while this one waited for the lock
         if (folder / MARKER).exists():
-            return check_sizes(folder, name, sizes)
+            return _check_sizes(folder, name, sizes)
         print(f"generating the embedded {name} dataset into {folder} (once) ...", flush=True)
         generate_embedded(name, folder, n_train, n_test)
     return folder
