@@ -8,8 +8,9 @@ Writes data/synthshapes40 (modelnet40_ply_hdf5_2048 layout), data/flyingshapes3d
 TRAIN_* / TEST_*) and data/kittilike/test (kitti_rm_ground npz) at the default sizes, which are the
 ones the commands generate on first use; a set of other sizes goes to a folder of its own,
 data/<name>_<train>x<test> (metareg.data.named.embedded_folder), where a preset asking for those
-sizes finds it. --pictures also renders a category grid and one scene-flow picture per scene set
-next to the data.
+sizes finds it. A --seed other than 0 adds _seed<N> to the folder's name, so that such a set never
+replaces one the commands read (they generate and read seed 0's sets only). --pictures also
+renders a category grid and one scene-flow picture per scene set next to the data.
 
 Each set is written to <name>.partial first and replaces <name> only once it is complete
 (metareg.data.named.generate_embedded, which training runs use too).
@@ -53,7 +54,7 @@ def main(argv=None) -> int:
             "flyingshapes3d": (a.scenes_train, a.scenes_test),
             "kittilike": (a.lidar_train, a.lidar_test),
         }[name]
-        out = str(embedded_folder(name, a.root, sizes))
+        out = str(embedded_folder(name, a.root, sizes, seed=a.seed))
         t0 = time.time()
         generate_embedded(name, out, *sizes, seed=a.seed, workers=a.workers)
         use = {

@@ -239,7 +239,7 @@ def test_generated_by_the_data_script_is_not_generated_again(tmp_path, monkeypat
     monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
     # 1 test scan is not the default 50: the set has a folder of its own, where asking for it finds it
     assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 1)) == tmp_path / "kittilike_0x1"
-    assert (tmp_path / "kittilike_0x1" / ".complete").read_text() == "0 1\n"
+    assert (tmp_path / "kittilike_0x1" / ".complete").read_text() == "0 1 0\n"
 
 
 def test_a_set_generated_again_replaces_the_old_one_and_an_interrupted_run_leaves_it(tmp_path, monkeypatch):
@@ -256,7 +256,7 @@ def test_a_set_generated_again_replaces_the_old_one_and_an_interrupted_run_leave
     args = ["--root", str(tmp_path), "--only", "kittilike", "--lidar-train", "0", "--workers", "1"]
     assert script.main([*args, "--lidar-test", "1"]) == 0
     assert sorted(p.name for p in (folder / "test").iterdir()) == ["000000.npz"]
-    assert (folder / ".complete").read_text() == "0 1\n"
+    assert (folder / ".complete").read_text() == "0 1 0\n"
     before = (folder / "test" / "000000.npz").read_bytes()
 
     def interrupted(root, n_train, n_test, **kw):
@@ -266,10 +266,36 @@ def test_a_set_generated_again_replaces_the_old_one_and_an_interrupted_run_leave
 
     monkeypatch.setattr("metareg.data.generate_kittilike", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        script.main([*args, "--lidar-test", "1", "--seed", "1"])
-    assert (folder / ".complete").read_text() == "0 1\n"
+        script.main([*args, "--lidar-test", "1"])
+    assert (folder / ".complete").read_text() == "0 1 0\n"
     assert (folder / "test" / "000000.npz").read_bytes() == before
     assert sorted(p.name for p in (folder / "test").iterdir()) == ["000000.npz"]
+
+
+def test_a_set_of_another_seed_never_stands_in_for_the_commands_set(tmp_path, monkeypatch):
+    """The data script's --seed 1 writes a folder of its own (before, it replaced the default
+    set, which the commands then read as seed 0's); a seed-1 set moved into the commands' folder
+    is refused where sizes are asked for, and read where they are not (``train --data-root``).
+    Markers written before the seed was recorded count as seed 0."""
+    from metareg.data import named
+
+    script = _data_script()
+    args = ["--root", str(tmp_path), "--only", "kittilike", "--lidar-train", "0", "--workers", "1"]
+    assert script.main([*args, "--lidar-test", "1", "--seed", "1"]) == 0
+    assert (tmp_path / "kittilike_0x1_seed1" / ".complete").read_text() == "0 1 1\n"
+    assert not (tmp_path / "kittilike_0x1").exists()
+    assert named.embedded_folder("kittilike", tmp_path, (0, 50), seed=2) == tmp_path / "kittilike_seed2"
+
+    def must_not_run(*a, **k):
+        raise AssertionError("ensure_embedded generated a set that was already there")
+
+    monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
+    (tmp_path / "kittilike_0x1_seed1").rename(tmp_path / "kittilike")
+    with pytest.raises(ValueError, match=r"kittilike.*generated with seed 1, but the commands read seed 0"):
+        named.ensure_embedded("kittilike", tmp_path, sizes=(0, 1))
+    assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike"
+    (tmp_path / "kittilike" / ".complete").write_text("0 1\n")  # an older marker: seed 0
+    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 1)) == tmp_path / "kittilike"
 
 
 def test_two_processes_generate_an_embedded_set_once(tmp_path):

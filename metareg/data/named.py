@@ -59,7 +59,9 @@ def _folder(name: str, root: str | os.PathLike) -> Path:
     return Path(root) / DATASETS[name][1]
 
 
-def embedded_folder(name: str, root: str | os.PathLike, sizes: tuple[int, int] | None = None) -> Path:
+def embedded_folder(
+    name: str, root: str | os.PathLike, sizes: tuple[int, int] | None = None, seed: int = 0
+) -> Path:
     """The folder of the embedded set ``name`` of ``sizes`` (train, test) under ``root``.
 
     ``root/<name>`` holds the set of its default sizes (:data:`EMBEDDED_SIZES`; also where
@@ -67,23 +69,30 @@ def embedded_folder(name: str, root: str | os.PathLike, sizes: tuple[int, int] |
     ``root/<name>_<train>x<test>``, so that one data root serves every preset: the tiny preset's
     10 scenes, the quick preset's 200 and a 2000-scene set lie side by side instead of one being
     refused where another is. A default folder holding exactly the sizes asked for (one made by
-    hand, or by earlier versions) is used as it is.
+    hand, or by earlier versions) is used as it is. A generator seed other than the commands' 0
+    adds ``_seed<N>`` (``data_scripts/generate_synthetic.py --seed``): such a set never takes the
+    place of the one the commands read.
     """
     folder = _folder(name, root)
     base = name.replace("_posed", "")
+    if seed:
+        default = sizes is None or tuple(sizes) == EMBEDDED_SIZES.get(base)
+        sized = folder.name if default else f"{folder.name}_{sizes[0]}x{sizes[1]}"
+        return folder.with_name(f"{sized}_seed{seed}")
     if sizes is None or tuple(sizes) == EMBEDDED_SIZES.get(base) or _held(folder) == tuple(sizes):
         return folder
     return folder.with_name(f"{folder.name}_{sizes[0]}x{sizes[1]}")
 
 
-#: The file whose presence says an embedded set was generated completely (its text: the sizes).
+#: The file whose presence says an embedded set was generated completely (its text: the sizes and
+#: the generator's seed; markers written before the seed was recorded hold the sizes alone, seed 0).
 MARKER = ".complete"
 
 
-def mark_complete(folder: str | os.PathLike, n_train: int, n_test: int) -> None:
+def mark_complete(folder: str | os.PathLike, n_train: int, n_test: int, seed: int = 0) -> None:
     """Record that ``folder`` holds a completely generated embedded set, so that
     :func:`ensure_embedded` uses it instead of generating it again."""
-    (Path(folder) / MARKER).write_text(f"{n_train} {n_test}\n")
+    (Path(folder) / MARKER).write_text(f"{n_train} {n_test} {seed}\n")
 
 
 def generate_embedded(name: str, folder: str | os.PathLike, n_train: int, n_test: int, **kw) -> Path:
@@ -105,7 +114,7 @@ def generate_embedded(name: str, folder: str | os.PathLike, n_train: int, n_test
     part = folder.with_name(folder.name + ".partial")
     shutil.rmtree(part, ignore_errors=True)  # what an interrupted run left
     generate(part, n_train, n_test, **kw)
-    mark_complete(part, n_train, n_test)
+    mark_complete(part, n_train, n_test, kw.get("seed", 0))
     shutil.rmtree(folder, ignore_errors=True)
     os.rename(part, folder)
     return folder
@@ -129,15 +138,33 @@ def _generation_lock(folder: Path):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+def _marker(folder: Path) -> tuple[int, ...] | None:
+    """(train, test, seed) of the complete set in ``folder`` (None: none there)."""
+    marker = folder / MARKER
+    if not marker.exists():
+        return None
+    numbers = tuple(int(n) for n in marker.read_text().split())
+    return numbers if len(numbers) == 3 else numbers + (0,)
+
+
 def _held(folder: Path) -> tuple[int, ...] | None:
     """The sizes of the complete set in ``folder`` (None: none there)."""
-    marker = folder / MARKER
-    return tuple(int(n) for n in marker.read_text().split()) if marker.exists() else None
+    marker = _marker(folder)
+    return None if marker is None else marker[:2]
 
 
 def _check_sizes(folder: Path, name: str, sizes: tuple[int, int] | None) -> Path:
-    """``folder`` if the set generated there has the ``sizes`` asked for (None: any sizes)."""
+    """``folder`` if the set generated there has the ``sizes`` asked for (None: any sizes) and the
+    commands' seed 0 (any seed when no sizes are asked for, as ``train --data-root`` does)."""
     held = _held(folder)
+    seed = _marker(folder)[2]
+    if sizes is not None and seed != 0:
+        # e.g. a set generated with --seed 1 and moved here by hand: other scenes than the ones
+        # every reported number was measured on
+        raise ValueError(
+            f"{folder} holds an embedded {name} set generated with seed {seed}, but the commands "
+            f"read seed 0's: move it away, or delete the folder to have it generated again."
+        )
     if sizes is not None and held != tuple(sizes):
         # e.g. a set generated with other sizes into the default folder by hand: used silently,
         # a run would train and report on a set of another size
