@@ -273,29 +273,41 @@ def test_a_set_generated_again_replaces_the_old_one_and_an_interrupted_run_leave
 
 
 def test_a_set_of_another_seed_never_stands_in_for_the_commands_set(tmp_path, monkeypatch):
-    """The data script's --seed 1 writes a folder of its own (before, it replaced the default
-    set, which the commands then read as seed 0's); a seed-1 set moved into the commands' folder
-    is refused where sizes are asked for, and read where they are not (``train --data-root``).
-    Markers written before the seed was recorded count as seed 0."""
+    """The data script's --seed 1 writes a folder of its own (before, it replaced the set of those
+    sizes, which reproductions then read as seed 0's); a seed-1 set moved into the default folder
+    is refused where sizes are asked for, and read where they are not (the train and evaluate
+    commands). Markers written before the seed was recorded count as seed 0; a damaged marker is
+    named."""
     from metareg.data import named
 
     script = _data_script()
     args = ["--root", str(tmp_path), "--only", "kittilike", "--lidar-train", "0", "--workers", "1"]
     assert script.main([*args, "--lidar-test", "1", "--seed", "1"]) == 0
     assert (tmp_path / "kittilike_0x1_seed1" / ".complete").read_text() == "0 1 1\n"
-    assert not (tmp_path / "kittilike_0x1").exists()
-    assert named.embedded_folder("kittilike", tmp_path, (0, 50), seed=2) == tmp_path / "kittilike_seed2"
+    assert not (tmp_path / "kittilike_0x1").exists() and not (tmp_path / "kittilike").exists()
+    for sizes, seed, folder in (
+        ((0, 50), 2, "kittilike_seed2"),
+        (None, 1, "kittilike_seed1"),
+        ((2, 1), 1, "synthshapes40_2x1_seed1"),
+    ):
+        name = "kittilike" if folder.startswith("kittilike") else "synthshapes40_posed"
+        assert named.embedded_folder(name, tmp_path, sizes, seed=seed) == tmp_path / folder
 
     def must_not_run(*a, **k):
         raise AssertionError("ensure_embedded generated a set that was already there")
 
     monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
-    (tmp_path / "kittilike_0x1_seed1").rename(tmp_path / "kittilike")
-    with pytest.raises(ValueError, match=r"kittilike.*generated with seed 1, but the commands read seed 0"):
-        named.ensure_embedded("kittilike", tmp_path, sizes=(0, 1))
-    assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike"
-    (tmp_path / "kittilike" / ".complete").write_text("0 1\n")  # an older marker: seed 0
-    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 1)) == tmp_path / "kittilike"
+    default = tmp_path / "kittilike"
+    default.mkdir()
+    named.mark_complete(default, 0, 50, seed=1)  # e.g. a seed-1 set moved there by hand
+    with pytest.raises(ValueError, match=r"kittilike.*generated with seed 1, but reproductions read seed 0"):
+        named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50))
+    assert named.ensure_embedded("kittilike", tmp_path) == default
+    (default / ".complete").write_text("0 50\n")  # an older marker: seed 0
+    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50)) == default
+    (default / ".complete").write_text("0 fifty\n")
+    with pytest.raises(ValueError, match=r"kittilike/\.complete should hold '<train> <test> \[<seed>\]'"):
+        named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50))
 
 
 def test_two_processes_generate_an_embedded_set_once(tmp_path):

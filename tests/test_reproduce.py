@@ -101,3 +101,12 @@ def test_a_resumed_run_reports_the_seconds_of_all_its_sessions(tmp_path):
     info = r.trained[f"{r.p.shapes}/f3d"]
     assert info["steps"] == config.train.steps and not info.get("reused")
     assert 1e6 < info["train_seconds"] < 1e6 + 600
+
+
+def test_the_compute_note_counts_in_the_singular_and_the_plural():
+    # tables used to say "1 threads"
+    from metareg.reproduce.runner import _count
+
+    assert _count(1, "thread") == "1 thread" and _count(2, "thread") == "2 threads"
+    assert _count(1, "process", "processes") == "1 process"
+    assert _count(4, "process", "processes") == "4 processes"

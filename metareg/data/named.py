@@ -3,7 +3,8 @@
     train, val, test = splits("synthshapes40", root="data")
 
 Embedded sets (generated into ``root/<name>`` on first use, deterministic by seed; a set of other
-than its default sizes into ``root/<name>_<train>x<test>``, see :func:`embedded_folder`):
+than its default sizes into ``root/<name>_<train>x<test>``, one of a generator seed other than 0
+into ``..._seed<N>``, see :func:`embedded_folder`):
 ``synthshapes40`` (ModelNet40's HDF5 layout), ``flyingshapes3d`` (FlowNet3D's FlyingThings3D
 npz), ``kittilike`` (FlowNet3D's kitti_rm_ground npz). Real sets read from ``root/<folder>``:
 ``modelnet40`` (``modelnet40_ply_hdf5_2048``), ``flyingthings3d``
@@ -79,7 +80,7 @@ def embedded_folder(
         default = sizes is None or tuple(sizes) == EMBEDDED_SIZES.get(base)
         sized = folder.name if default else f"{folder.name}_{sizes[0]}x{sizes[1]}"
         return folder.with_name(f"{sized}_seed{seed}")
-    if sizes is None or tuple(sizes) == EMBEDDED_SIZES.get(base) or _held(folder) == tuple(sizes):
+    if sizes is None or tuple(sizes) == EMBEDDED_SIZES.get(base) or _marker(folder) == (*sizes, 0):
         return folder
     return folder.with_name(f"{folder.name}_{sizes[0]}x{sizes[1]}")
 
@@ -90,8 +91,9 @@ MARKER = ".complete"
 
 
 def mark_complete(folder: str | os.PathLike, n_train: int, n_test: int, seed: int = 0) -> None:
-    """Record that ``folder`` holds a completely generated embedded set, so that
-    :func:`ensure_embedded` uses it instead of generating it again."""
+    """Record that ``folder`` holds a completely generated embedded set of ``n_train`` /
+    ``n_test`` items drawn with generator ``seed``, so that :func:`ensure_embedded` uses it
+    instead of generating it again."""
     (Path(folder) / MARKER).write_text(f"{n_train} {n_test} {seed}\n")
 
 
@@ -143,27 +145,29 @@ def _marker(folder: Path) -> tuple[int, ...] | None:
     marker = folder / MARKER
     if not marker.exists():
         return None
-    numbers = tuple(int(n) for n in marker.read_text().split())
+    text = marker.read_text()
+    words = text.split()
+    if len(words) not in (2, 3) or not all(w.isdigit() for w in words):
+        raise ValueError(
+            f"{marker} should hold '<train> <test> [<seed>]' (whole numbers), not {text.strip()!r}: "
+            f"delete the folder to have it generated again."
+        )
+    numbers = tuple(int(w) for w in words)
     return numbers if len(numbers) == 3 else numbers + (0,)
-
-
-def _held(folder: Path) -> tuple[int, ...] | None:
-    """The sizes of the complete set in ``folder`` (None: none there)."""
-    marker = _marker(folder)
-    return None if marker is None else marker[:2]
 
 
 def _check_sizes(folder: Path, name: str, sizes: tuple[int, int] | None) -> Path:
     """``folder`` if the set generated there has the ``sizes`` asked for (None: any sizes) and the
-    commands' seed 0 (any seed when no sizes are asked for, as ``train --data-root`` does)."""
-    held = _held(folder)
-    seed = _marker(folder)[2]
+    commands' seed 0 (any seed when no sizes are asked for: the ``train`` and ``evaluate``
+    commands read whatever set the folder holds)."""
+    *held, seed = _marker(folder)  # read once: another process may replace the folder meanwhile
+    held = tuple(held)
     if sizes is not None and seed != 0:
         # e.g. a set generated with --seed 1 and moved here by hand: other scenes than the ones
         # every reported number was measured on
         raise ValueError(
-            f"{folder} holds an embedded {name} set generated with seed {seed}, but the commands "
-            f"read seed 0's: move it away, or delete the folder to have it generated again."
+            f"{folder} holds an embedded {name} set generated with seed {seed}, but reproductions "
+            f"read seed 0's sets only: move it away, or delete the folder to have it generated again."
         )
     if sizes is not None and held != tuple(sizes):
         # e.g. a set generated with other sizes into the default folder by hand: used silently,

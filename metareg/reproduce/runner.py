@@ -28,6 +28,11 @@ from .presets import REPRO_PRESETS
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 
 
+def _count(n: int, one: str, many: str | None = None) -> str:
+    """'1 thread', '2 threads'."""
+    return f"{n} {one if n == 1 else many or one + 's'}"
+
+
 def _logged_seconds(path: Path) -> float | None:
     """Wall-clock seconds of a run's training as its train.csv logged them (None if unknown)."""
     if not path.exists():
@@ -231,7 +236,7 @@ class Reproduction:
                 self.data(dataset, config)
             threads = max(1, torch.get_num_threads() // jobs)
             names = ", ".join(run for run, _, _ in todo)
-            print(f"training {names} in {jobs} processes, {threads} thread(s) each", flush=True)
+            print(f"training {names} in {jobs} processes, {_count(threads, 'thread')} each", flush=True)
             ctx = multiprocessing.get_context("spawn")
             with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=ctx) as pool:
                 futures = [
@@ -328,7 +333,8 @@ class Reproduction:
             *[f"- {n}" for n in notes],
             f"- model preset `{self.p.model}`; " + self._schedule_note(),
             f"- compute: {self.device} ({platform.processor() or platform.machine()}, "
-            f"{torch.get_num_threads()} threads, trainings in up to {self.jobs} processes), "
+            f"{_count(torch.get_num_threads(), 'thread')}, trainings in up to "
+            f"{_count(self.jobs, 'process', 'processes')}), "
             f"torch {torch.__version__}, "
             f"{time.perf_counter() - started:.0f} s for this table in this invocation",
             *[
