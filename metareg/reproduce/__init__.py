@@ -9,8 +9,9 @@ Presets of a reproduction:
            over all 64 frame-2 centres, lr x0.7 every sixth of the run): rigid-shape models for
            6000 steps without the paper's cycle-consistency term (its second forward pass buys
            twice the steps; 0.8-1.4 h per model on the AMD EPYC 2-core machine, two side by
-           side), three seeds for Table 2; scene-flow models at 2048 points per frame for 3000
-           steps with the term (2-2.9 h per model there). At most three hours per model.
+           side), three seeds for Table 2; scene-flow models at 2048 points per frame for 4500
+           steps without the term, on 1800 training scenes of a 2000-scene embedded set
+           (1.7-2.9 h per model there). At most three hours per model.
            ``--ship`` puts its trained models into ``metareg/pretrained/long``, from where they
            are reused unless ``--retrain``.
     paper  the real datasets, the ``paper`` model preset and its full schedule (for a GPU).

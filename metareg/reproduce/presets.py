@@ -67,16 +67,19 @@ LONG_SCENES = {
     # flow for 2000 steps; with theta_weight 1 (theta_2 at 0.1-0.5 % of theta_1) it left the zero
     # flow between steps 1500 and 2000, as F3D did with seed 1 (results/long/README.md). The penalty
     # applies to ours only: F3D, EM and LM have no theta_2 (Reproduction.config).
-    "loss": {"theta_weight": 1.0},
+    # Without the cycle-consistency term (lambda 0, as for the shapes): on 1800 training scenes the
+    # runs with it stayed at the zero flow until they were stopped (1490-2100 steps), those without
+    # left it by the first validation, at step 375.
+    "loss": {"theta_weight": 1.0, "cycle_weight": 0.0},
     "train": {"num_points": 2048},
 }
-#: Their steps: 3000 took 1.96 h (F3D), 2.34 h (ours), 2.04 h (LM) and 2.91 h (EM), two or three
-#: side by side at one thread each on the AMD EPYC 2-core machine (2026-12-18). At 2000 F3D and ours
-#: were still falling steeply (test EPE F3D 0.4613 -> 0.3148, ours 0.5373 -> 0.4719 at 3000;
-#: results/long/README.md, "Three thousand steps"). On the slower 2.0 GHz machine of 2026-12-16/17
-#: a step took 3.4-3.6 s over whole 2000-step runs beside another run: 3000 steps there take
-#: 2.8-3.0 h, and more for EM; a run resumes across sessions (`reproduce ... --runs`).
-LONG_SCENE_STEPS = 3000
+#: Their steps, lr x0.7 every sixth of them, on 1800 training scenes (the 2000-scene set, every 10th
+#: held out; the embedded 180 over-fitted by 3000 steps): 4500 took 2.14-2.18 h (F3D), 2.41-2.55 h
+#: (ours), 1.69 h (LM) and 2.52 h (EM), two side by side at one thread each on the AMD EPYC 2-core
+#: machine (2026-12-18/19). Test EPE of the shipped models F3D 0.2494, ours 0.2459, EM 0.2028, LM
+#: 0.4236 against ICP's 0.3153 and the zero flow's 0.5780 (results/long/README.md). A run resumes
+#: across sessions (`--runs`).
+LONG_SCENE_STEPS = 4500
 
 REPRO_PRESETS = {
     "quick": ReproductionPreset("cpu", 600, 200, "synthshapes40", "flyingshapes3d", "kittilike", 8192),
@@ -93,6 +96,8 @@ REPRO_PRESETS = {
         "flyingshapes3d",
         "kittilike",
         8192,
+        # 2000 training scenes (1800 after the held-out tenth) instead of the embedded 200
+        sizes={"flyingshapes3d": (2000, 50)},
         seeds=3,
         shape_config=LONG_SHAPES,
         scene_config=LONG_SCENES,

@@ -77,7 +77,7 @@ meta:
   pair_scale: false
 loss:
   flow_weight: 1.0
-  cycle_weight: 0.3
+  cycle_weight: 0.0
   chamfer_weight: 0.0
   recon_weight: 1.0
   kl_weight: 0.001
@@ -87,8 +87,8 @@ train:
   batch_size: 16
   lr: 0.001
   lr_decay: 0.7
-  lr_decay_steps: 500
-  steps: 3000
+  lr_decay_steps: 750
+  steps: 4500
   seed: 0
   bn_freeze_step: 0
 chunk_bytes: 268435456

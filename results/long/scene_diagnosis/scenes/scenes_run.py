@@ -1,7 +1,7 @@
 """A scene run of the `long` preset's recipe on more training scenes, everything else unchanged.
 
-    python data_scripts/generate_synthetic.py --root /work/data_big --only flyingshapes3d \
-        --scenes-train 2000 --scenes-test 50
+    python data_scripts/generate_synthetic.py --root /work/data --only flyingshapes3d \
+        --scenes-train 2000 --scenes-test 50   # -> /work/data/flyingshapes3d_2000x50
     python results/long/scene_diagnosis/scenes/scenes_run.py f3d|ours|em|lm 2000 STEPS [--no-cycle]
 
 The preset's scene runs see 180 training scenes (the embedded set's 200, every 10th held out) and
@@ -20,6 +20,11 @@ on the 180 scenes: there the models left the zero flow within 500 steps instead 
 over-fitted (F3D's training EPE 0.185 against validation 0.395 at step 3000; with the term 0.257
 and 0.307). More scenes are the plain answer to over-fitting, and with the term the 1800-scene
 runs never left the zero flow.
+
+Since the fifteenth session the `long` preset is this recipe (1800 scenes, no cycle term, 4500
+steps), so without --no-cycle the script no longer gives the runs with the term; it stays as the
+record of how the recipe was found. The 2000-scene set is now also the `long` preset's, in
+/work/data/flyingshapes3d_2000x50 (an older /work/data_big/flyingshapes3d holds the same files).
 """
 
 import dataclasses
@@ -35,7 +40,7 @@ args = [a for a in sys.argv[1:] if a != "--no-cycle"]
 model, scenes, steps = args[0], int(args[1]), int(args[2])
 if model not in ("f3d", "ours", "em", "lm"):
     raise SystemExit(f"scenes_run.py: the model must be f3d, ours, em or lm, not '{model}'.")
-r = Reproduction("long", data_root="/work/data_big", runs="/work/runs/long_scenes")
+r = Reproduction("long", data_root="/work/data", runs="/work/runs/long_scenes")
 # the larger set's sizes, and validation on the 20 scenes the 180-scene runs were validated on
 r.p = dataclasses.replace(r.p, sizes={"flyingshapes3d": (scenes, 50)}, eval_limit=20)
 architecture = {"em": "early_mixture", "lm": "late_mixture"}.get(model, "flownet3d")
