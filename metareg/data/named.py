@@ -75,12 +75,11 @@ def embedded_folder(
     place of the one the commands read.
     """
     folder = _folder(name, root)
-    base = name.replace("_posed", "")
+    default = sizes is None or tuple(sizes) == EMBEDDED_SIZES.get(name.replace("_posed", ""))
     if seed:
-        default = sizes is None or tuple(sizes) == EMBEDDED_SIZES.get(base)
         sized = folder.name if default else f"{folder.name}_{sizes[0]}x{sizes[1]}"
         return folder.with_name(f"{sized}_seed{seed}")
-    if sizes is None or tuple(sizes) == EMBEDDED_SIZES.get(base) or _marker(folder) == (*sizes, 0):
+    if default or _marker(folder) == (*sizes, 0):
         return folder
     return folder.with_name(f"{folder.name}_{sizes[0]}x{sizes[1]}")
 
