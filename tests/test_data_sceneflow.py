@@ -383,3 +383,21 @@ def test_reproduce_asks_for_its_preset_sizes():
     assert Reproduction("quick")._sizes("flyingshapes3d") == named.EMBEDDED_SIZES["flyingshapes3d"]
     assert Reproduction("tiny")._sizes("flyingshapes3d") == (10, 3)
     assert Reproduction("paper")._sizes("flyingthings3d") is None  # not embedded: nothing to check
+
+
+def test_an_evaluation_generates_only_the_test_scenes_and_they_are_the_whole_sets(tmp_path):
+    """With only the test split wanted (reproduce evaluating shipped models), a scene set not
+    there yet is generated as its test scenes alone, which are the whole set's test scenes byte
+    for byte; once the whole set is there, it is what an evaluation reads."""
+    from metareg.data import named
+
+    _, _, test = named.splits("flyingshapes3d", tmp_path, num_points=64, sizes=(3, 2), test_only=True)
+    alone, whole = tmp_path / "flyingshapes3d_0x2", tmp_path / "flyingshapes3d_3x2"
+    assert {Path(f).parent for f in test.files} == {alone} and len(test) == 2
+    assert not whole.exists() and not list(alone.glob("TRAIN_*"))
+    train, val, test = named.splits("flyingshapes3d", tmp_path, num_points=64, sizes=(3, 2))
+    assert len(train) + len(val) == 3 and {Path(f).parent for f in test.files} == {whole}
+    for name in ("TEST_00000.npz", "TEST_00001.npz"):
+        assert (alone / name).read_bytes() == (whole / name).read_bytes()
+    _, _, test = named.splits("flyingshapes3d", tmp_path, num_points=64, sizes=(3, 2), test_only=True)
+    assert {Path(f).parent for f in test.files} == {whole}

@@ -224,6 +224,19 @@ def generate_once(name: str, folder: Path, sizes: tuple[int, int] | None = None)
     return folder
 
 
+def _scene_test_folder(name: str, root: str | os.PathLike, sizes: tuple[int, int]) -> Path:
+    """A folder holding the test scenes of the embedded scene set ``name`` of ``sizes``: the
+    whole set's if it is there, else a set of those test scenes alone (sizes (0, n_test)),
+    generated if need be. Scene i of a split depends only on (seed, split, i), so both hold the
+    same test scenes; evaluating on the 50 test scenes of the 2000-scene set then takes seconds
+    to generate, not the whole set's 11 minutes and 1 GB."""
+    whole = embedded_folder(name, root, sizes)
+    if (whole / MARKER).exists():
+        return _check_sizes(whole, name, sizes)
+    alone = (0, sizes[1])
+    return generate_once(name, embedded_folder(name, root, alone), alone)
+
+
 def _hold_out(train: Dataset) -> tuple[Subset, Subset]:
     idx = list(range(len(train)))
     val = [i for i in idx if i % VAL_EVERY == VAL_EVERY - 1]
@@ -238,6 +251,7 @@ def splits(
     num_points: int = 2048,
     seed: int = 0,
     sizes: tuple[int, int] | None = None,
+    test_only: bool = False,
 ) -> tuple[Dataset | None, Dataset | None, Dataset]:
     """(train, validation, test) datasets of a named set.
 
@@ -246,10 +260,18 @@ def splits(
             posed sets train on a mixture of all three and test on the one given, else clean).
         num_points: points per frame the scene-flow loaders sample (FlyingThings3D: random for
             training, the first ``num_points`` for testing; KITTI: 16384 in the paper).
+        test_only: only the test split is wanted (an evaluation): of an embedded scene set of
+            given ``sizes`` that is not there yet only the test scenes are generated
+            (:func:`_scene_test_folder`), and train and validation are None.
     Returns:
         For KITTI-style sets, which are evaluation-only, train and validation are None.
     """
     kind = DATASETS[name][0] if name in DATASETS else None
+    if test_only and kind == "flyingthings" and DATASETS[name][2] and sizes is not None:
+        from . import FlyingThings3DNpz
+
+        folder = _scene_test_folder(name, root, sizes)
+        return None, None, FlyingThings3DNpz(folder, "test", num_points=num_points, seed=seed)
     folder = ensure_embedded(name, root, sizes)
     if kind == "modelnet":
         from . import modelnet40_pairs

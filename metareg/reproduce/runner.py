@@ -129,13 +129,14 @@ class Reproduction:
         # of this name (the tiny preset's 10 scenes, say) is refused instead of silently used.
         return (self.p.sizes or {}).get(dataset) or EMBEDDED_SIZES.get(dataset)
 
-    def data(self, dataset: str, config: Config, noise=None, num_points=None):
+    def data(self, dataset: str, config: Config, noise=None, num_points=None, test_only=False):
         return splits(
             dataset,
             self.data_root,
             noise=noise,
             num_points=num_points or config.train.num_points,
             sizes=self._sizes(dataset),
+            test_only=test_only,
         )
 
     # -------------------------------------------------------------- training
@@ -291,7 +292,9 @@ class Reproduction:
     def evaluate(
         self, predictor, dataset: str, config: Config, noise=None, num_points=None, batch=None, limit=None
     ):
-        _, _, test = self.data(dataset, config, noise=noise, num_points=num_points)
+        # an evaluation needs no training scenes: with nothing to train, a table of the long
+        # preset evaluates without generating its 2000-scene set
+        _, _, test = self.data(dataset, config, noise=noise, num_points=num_points, test_only=True)
         return evaluate(
             predictor,
             test,
