@@ -391,6 +391,8 @@ def test_an_evaluation_generates_only_the_test_scenes_and_they_are_the_whole_set
     for byte; once the whole set is there, it is what an evaluation reads."""
     from metareg.data import named
 
+    with pytest.raises(ValueError, match="noise applies to ModelNet-style pairs"):
+        named.splits("flyingshapes3d", tmp_path, noise="gd", sizes=(3, 2), test_only=True)
     _, _, test = named.splits("flyingshapes3d", tmp_path, num_points=64, sizes=(3, 2), test_only=True)
     alone, whole = tmp_path / "flyingshapes3d_0x2", tmp_path / "flyingshapes3d_3x2"
     assert {Path(f).parent for f in test.files} == {alone} and len(test) == 2

@@ -267,6 +267,8 @@ def splits(
         For KITTI-style sets, which are evaluation-only, train and validation are None.
     """
     kind = DATASETS[name][0] if name in DATASETS else None
+    if noise and kind in ("flyingthings", "kitti"):
+        raise ValueError(f"--noise applies to ModelNet-style pairs, not to {name}.")
     if test_only and kind == "flyingthings" and DATASETS[name][2] and sizes is not None:
         from . import FlyingThings3DNpz
 
@@ -288,8 +290,6 @@ def splits(
         test_clouds = ModelNet40H5(folder, "test", categories=UNSEEN_LABELS)
         test = PosedPairs(test_clouds, train=False, seed=seed, noise=noise or "clean")
         return (*_hold_out(train), test)
-    if noise:
-        raise ValueError(f"--noise applies to ModelNet-style pairs, not to {name}.")
     if kind == "flyingthings":
         from . import FlyingThings3DNpz
 
