@@ -269,12 +269,8 @@ def splits(
     kind = DATASETS[name][0] if name in DATASETS else None
     if noise and kind in ("flyingthings", "kitti"):
         raise ValueError(f"--noise applies to ModelNet-style pairs, not to {name}.")
-    if test_only and kind == "flyingthings" and DATASETS[name][2] and sizes is not None:
-        from . import FlyingThings3DNpz
-
-        folder = _scene_test_folder(name, root, sizes)
-        return None, None, FlyingThings3DNpz(folder, "test", num_points=num_points, seed=seed)
-    folder = ensure_embedded(name, root, sizes)
+    test_alone = test_only and kind == "flyingthings" and DATASETS[name][2] and sizes is not None
+    folder = _scene_test_folder(name, root, sizes) if test_alone else ensure_embedded(name, root, sizes)
     if kind == "modelnet":
         from . import modelnet40_pairs
 
@@ -293,8 +289,10 @@ def splits(
     if kind == "flyingthings":
         from . import FlyingThings3DNpz
 
-        train = FlyingThings3DNpz(folder, "train", num_points=num_points, seed=seed)
         test = FlyingThings3DNpz(folder, "test", num_points=num_points, seed=seed)
+        if test_alone:  # the folder may hold no training scenes
+            return None, None, test
+        train = FlyingThings3DNpz(folder, "train", num_points=num_points, seed=seed)
         return (*_hold_out(train), test)
     from . import KITTISceneFlowNpz
 

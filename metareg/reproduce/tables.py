@@ -11,9 +11,15 @@ from .paper import NOISE_LABEL, TABLES
 from .runner import Reproduction
 
 
+def table1_specs(r: Reproduction, latents=(32, 64, 128, 256, 512)) -> list[tuple[str, str, Config]]:
+    """Table 1's (run, dataset, config) for each latent size v (a driver training some of them
+    trains exactly these)."""
+    return [(f"meta_v{v}", r.p.shapes, r.config(meta=True, latent_dim=v)) for v in latents]
+
+
 def _table1(r: Reproduction, started):
     rows, ds = {}, r.p.shapes
-    specs = [(f"meta_v{v}", ds, r.config(meta=True, latent_dim=v)) for v in (32, 64, 128, 256, 512)]
+    specs = table1_specs(r)
     for (_, _, cfg), model in zip(specs, r.models(specs)):
         rows[f"ours v={cfg.meta.latent_dim}"] = r.evaluate(model_predictor(model), ds, cfg)
     notes = [f"data: {ds}, trained on labels 0-19 (train split), tested on labels 20-39 (test split)"]

@@ -10,11 +10,10 @@ import sys
 import torch
 
 from metareg.reproduce.runner import Reproduction
+from metareg.reproduce.tables import table1_specs
 
 if __name__ == "__main__":
     torch.set_num_threads(2)
     r = Reproduction("long", data_root="/work/data", runs="/work/runs", jobs=2)
-    ds = r.p.shapes
-    specs = [(f"meta_v{v}", ds, r.config(meta=True, latent_dim=int(v))) for v in sys.argv[1:]]
-    r.models(specs)
+    r.models(table1_specs(r, [int(v) for v in sys.argv[1:]]))
     print(r.trained, flush=True)
