@@ -5,6 +5,7 @@ one v: one process at two threads). Runs go to /work/runs/long/synthshapes40/met
 `python -m metareg reproduce table1 --preset long --runs /work/runs --data-root /work/data`
 reuses them.
 """
+
 import sys
 
 import torch
