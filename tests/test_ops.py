@@ -210,6 +210,27 @@ def test_three_interpolate_reproduces_linear_field():
     )
 
 
+def test_three_interpolate_with_fewer_than_three_points_weights_the_distinct_ones():
+    # Two points at x = 0 and x = 1 carrying 0 and 1. By hand, inverse-distance weights: the
+    # midpoint (distances 0.5, 0.5) gets 0.5 of each; x = 0.25 (distances 0.25, 0.75) gets
+    # 4 / (4 + 4/3) = 0.75 of the near point and 0.25 of the far one, so the value 0.25. Counting
+    # the nearest neighbour twice would give 1/3 and 1/7 of the far value instead.
+    points = torch.tensor([[[0.0, 0, 0], [1.0, 0, 0]]], dtype=torch.float64)
+    values = torch.tensor([[[0.0], [1.0]]], dtype=torch.float64)
+    query = torch.tensor([[[0.5, 0, 0], [0.25, 0, 0], [0.75, 0, 0], [1.0, 0, 0]]], dtype=torch.float64)
+    out = ops.three_interpolate(query, points, values)
+    torch.testing.assert_close(out[0, :, 0], torch.tensor([0.5, 0.25, 0.75, 1.0], dtype=torch.float64))
+    idx, w = ops.three_nn(query, points)
+    assert idx.shape == w.shape == (1, 4, 3)
+    torch.testing.assert_close(w[0, 0], torch.tensor([0.5, 0.5, 0.0], dtype=torch.float64))
+    torch.testing.assert_close(w[0, 1], torch.tensor([0.75, 0.25, 0.0], dtype=torch.float64))
+    # One point: every query takes its value whole.
+    one = ops.three_interpolate(query, points[:, :1], torch.tensor([[[2.5]]], dtype=torch.float64))
+    torch.testing.assert_close(one, torch.full((1, 4, 1), 2.5, dtype=torch.float64))
+    _, w1 = ops.three_nn(query, points[:, :1])
+    torch.testing.assert_close(w1[..., 0], torch.ones(1, 4, dtype=torch.float64))
+
+
 def test_nearest_neighbor_gradient_matches_brute_force():
     a = _cloud(2, 9, seed=11, dtype=torch.float64).requires_grad_()
     b = _cloud(2, 7, seed=12, dtype=torch.float64).requires_grad_()

@@ -279,19 +279,24 @@ def three_nn(query: torch.Tensor, points: torch.Tensor, chunk_bytes: int | None 
 
     Args:
         query: (B, S, 3) points to interpolate at.
-        points: (B, N, 3) points carrying the values, N >= 1 (with N < 3 neighbours repeat).
+        points: (B, N, 3) points carrying the values, N >= 1.
     Returns:
         idx (B, S, 3) int64 and weights (B, S, 3) summing to 1 over the last axis, with
-        w_i proportional to 1 / max(d_i, 1e-10) and d_i the Euclidean distance.
+        w_i proportional to 1 / max(d_i, 1e-10) and d_i the Euclidean distance. With N < 3
+        points the N distinct neighbours carry these weights and the slots left over repeat the
+        nearest index with weight 0, so that a neighbour is never counted twice (two points:
+        their midpoint gets 0.5 of each).
     """
     k = min(3, points.shape[1])
     idx, d2 = knn(query, points, k, chunk_bytes=chunk_bytes, return_distance=True)
-    if k < 3:
-        reps = [idx[..., i % k] for i in range(3)]
-        idx = torch.stack(reps, -1)
-        d2 = torch.stack([d2[..., i % k] for i in range(3)], -1)
     inv = 1.0 / d2.sqrt().clamp_min(1e-10)
-    return idx, inv / inv.sum(-1, keepdim=True)
+    w = inv / inv.sum(-1, keepdim=True)
+    if k < 3:
+        # Fixed (B, S, 3) shapes for the callers; the padding slots add nothing to any sum.
+        pad = 3 - k
+        idx = torch.cat([idx, idx[..., :1].expand(*idx.shape[:-1], pad)], -1)
+        w = torch.cat([w, w.new_zeros(*w.shape[:-1], pad)], -1)
+    return idx, w
 
 
 def three_interpolate(
