@@ -35,6 +35,19 @@ BASE = {"train": {"lr_decay": 1.0, "steps": 2000}}
 VARIANTS: dict[str, tuple[dict, list[str], str]] = {
     "base": ({}, ["--f3d"], "cpu preset, F3D, batch 16, lr 1e-3 constant"),
     "meta": ({}, [], "the same with the meta-learner (ours)"),
+    # How a 2048-point pair is reduced to the 512 input points: the default keeps it one-to-one
+    # (the target is the moved image of the kept source, the paper's G = R S + t); these draw
+    # source and target separately, as every run before the one-to-one pairs did.
+    "base_independent": (
+        {},
+        ["--f3d", "--pairing", "independent"],
+        "base, source and target sub-sampled independently",
+    ),
+    "meta_independent": (
+        {},
+        ["--pairing", "independent"],
+        "meta, source and target sub-sampled independently",
+    ),
     "fe_k64": ({"learner": {"fe_nsample": 64}}, ["--f3d"], "flow embedding sees all 64 target centres"),
     # The flow embedding's resolution: target centres at set conv 2 are an independent farthest
     # point sampling, 64 of them ~2.5 apart on a radius-10 object, so a matched centre is off by

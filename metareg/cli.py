@@ -44,6 +44,9 @@ def _train(args) -> int:
     train, val, _ = splits(args.dataset, args.data_root, num_points=config.train.num_points)
     if train is None:
         raise ValueError(f"{args.dataset} is an evaluation-only dataset; train on another one.")
+    from .engine.batching import with_pairing
+
+    train = with_pairing(train, args.pairing)  # validation keeps the protocol's one-to-one pairs
     trainer = Trainer(
         config,
         train,
@@ -87,6 +90,7 @@ def _evaluate(args) -> int:
         device=args.device,
         limit=args.limit,
         progress=True,
+        pairing=args.pairing,
     )
     name = f"{model_name(config)} ({args.checkpoint})"
     print(format_table({name: summary}))
@@ -97,6 +101,7 @@ def _evaluate(args) -> int:
                 "checkpoint": str(args.checkpoint),
                 "dataset": args.dataset,
                 "noise": args.noise,
+                "pairing": args.pairing,
                 "metrics": summary,
             },
         )
@@ -169,13 +174,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-every", type=int, default=500, help="validate every N steps (0: never)")
     p.add_argument("--val-limit", type=int, default=None, help="validation pairs per check (default: all)")
     p.add_argument("--ckpt-every", type=int, default=500, help="checkpoint every N steps")
+    p.add_argument(
+        "--pairing",
+        choices=["one_to_one", "independent"],
+        default="one_to_one",
+        help="how training pairs are reduced to the input size: one_to_one keeps a ModelNet-style "
+        "pair's target the moved image of the kept source (the paper's G = R S + t); independent "
+        "sub-samples source and target separately (default: one_to_one)",
+    )
     p.set_defaults(func=_train)
 
     p = sub.add_parser("evaluate", help="the paper's metrics of a checkpoint on a test split")
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--dataset", default="synthshapes40", help=f"one of {datasets}")
     p.add_argument("--data-root", default="data")
-    p.add_argument("--noise", choices=["gd", "di", "po"], help="the paper's noise variants (Table 3)")
+    p.add_argument(
+        "--noise",
+        choices=["gd", "di", "di2", "po"],
+        help="the paper's noise variants (Table 3); di crops around one centre and its moved "
+        "position, di2 around two independent centres",
+    )
+    p.add_argument(
+        "--pairing",
+        choices=["one_to_one", "independent"],
+        default="one_to_one",
+        help="how test pairs are reduced to the input size: one_to_one (the paper's protocol) or "
+        "independent, each cloud sub-sampled by its own draw (default: one_to_one)",
+    )
     p.add_argument("--num-points", type=int, help="points per cloud (e.g. 16384 for KITTI; centres scale)")
     p.add_argument("--batch", type=int, help="pairs per batch (default: the training batch)")
     p.add_argument("--limit", type=int, help="evaluate the first N pairs only")

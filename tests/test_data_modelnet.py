@@ -59,7 +59,8 @@ def test_rigid_pair_invariants(clouds):
     pairs = RigidPairs(clouds, train=False, seed=5)
     for i in range(len(pairs)):
         it = pairs[i]
-        assert set(it) == {"source", "target", "flow", "mask", "rotation", "translation", "label"}
+        keys = {"source", "target", "flow", "mask", "rotation", "translation", "correspondence", "label"}
+        assert set(it) == keys
         src, tgt, flow, R, t = (
             it[k].numpy() for k in ("source", "target", "flow", "rotation", "translation")
         )
@@ -70,6 +71,8 @@ def test_rigid_pair_invariants(clouds):
         # ... and the target is that moved source up to a permutation
         d, j = cKDTree(tgt).query(src + flow)
         assert d.max() < 1e-3 and len(np.unique(j)) == 2048
+        # which the correspondence gives: target[correspondence[i]] is source point i moved
+        np.testing.assert_array_equal(it["correspondence"].numpy(), j)
         # the source is the original cloud x10, permuted
         orig = clouds[i]["points"].numpy() * 10
         assert cKDTree(orig).query(src)[0].max() < 1e-4

@@ -3,8 +3,9 @@
 Clouds (ModelNet40H5, ModelNet40Off) yield {'points': (N, 3) float32 in the unit sphere, 'label': int64}.
 RigidPairs turns any such dataset into registration pairs, dicts of tensors:
     source (N, 3) float32, target (N, 3) float32, flow (N, 3) float32, mask (N,) bool,
-    rotation (3, 3) float32, translation (3,) float32, label () int64
-with, for every original source point x, R x + t its position in the target, all in [-10, 10] units.
+    rotation (3, 3) float32, translation (3,) float32, correspondence (N,) int64, label () int64
+with, for every original source point x, R x + t its position in the target, all in [-10, 10] units:
+target[correspondence[i]] is the moved source[i] (before noise), the one-to-one pairs of the paper.
 """
 
 from __future__ import annotations
@@ -255,7 +256,11 @@ class RigidPairs(Dataset):
     For a cloud S (N, 3) in the unit sphere: Euler angles about x, y, z each U[0, max_angle] degrees,
     t ~ U[-max_translation, max_translation]^3, G = R S + t, flow = R x + t - x (before any permutation);
     then source and target are permuted independently (flow and mask with the source), everything is
-    scaled by `scale` (10: [-10, 10]) and the optional noise ('gd', 'di', 'po') is applied.
+    scaled by `scale` (10: [-10, 10]) and the optional noise ('gd', 'di', 'di2', 'po') is applied.
+    The pair keeps its one-to-one points: ``correspondence[i]`` is the index in the target of the
+    image of source point i (-1 where noise left it none: a crop, an outlier), so that a loader
+    reducing the pair to fewer points can keep the target the moved image of the kept source
+    (:func:`metareg.engine.batching.fit_point_count`).
 
     train=True draws a new pair on every access from torch's generator (so it differs per epoch and per
     DataLoader worker and follows torch.manual_seed); train=False seeds each item by (seed, index), so
@@ -274,8 +279,8 @@ class RigidPairs(Dataset):
     ):
         self.clouds, self.train, self.seed, self.noise = clouds, train, seed, noise
         self.max_angle, self.max_translation, self.scale = max_angle, max_translation, scale
-        if noise not in (None, "none", "clean", "gd", "di", "po"):
-            raise ValueError(f"unknown noise kind {noise!r}; expected 'gd', 'di', 'po' or None.")
+        if noise not in (None, "none", "clean", "gd", "di", "di2", "po"):
+            raise ValueError(f"unknown noise kind {noise!r}; expected 'gd', 'di', 'di2', 'po' or None.")
 
     def __len__(self) -> int:
         return len(self.clouds)
@@ -293,6 +298,9 @@ class RigidPairs(Dataset):
         target = points @ R.T + t
         flow = target - points  # ground truth BEFORE permuting
         p1, p2 = rng.permutation(len(points)), rng.permutation(len(points))
+        # source position a holds point p1[a], whose image sits where p2 put it
+        where = np.empty(len(points), np.int64)
+        where[p2] = np.arange(len(points))
         s = np.float32(self.scale)
         pair = {
             "source": points[p1] * s,
@@ -301,14 +309,16 @@ class RigidPairs(Dataset):
             "mask": np.ones(len(points), bool),
             "rotation": R,
             "translation": t * s,
+            "correspondence": where[p1],
         }
         return apply_noise(pair, self.noise, rng)
 
     def __getitem__(self, i: int) -> dict:
         points, label = _points_of(self.clouds[i])
         pair = self.make_pair(points, self._rng(i))
+        dtypes = {"mask": bool, "correspondence": np.int64}
         item = {
-            k: torch.from_numpy(np.ascontiguousarray(v, dtype=bool if k == "mask" else np.float32))
+            k: torch.from_numpy(np.ascontiguousarray(v, dtype=dtypes.get(k, np.float32)))
             for k, v in pair.items()
         }
         if label is not None:

@@ -6,7 +6,8 @@ sees exactly the batches an uninterrupted run sees from step k on, whatever the 
 DataLoader workers, and each rank of a distributed run takes its own disjoint positions.
 
 Items are dicts of tensors (see :mod:`metareg.data`): source (N, 3), target (M, 3), flow (N, 3),
-mask (N,) and optionally source_color, target_color, rotation, translation, label; the
+mask (N,) and optionally source_color, target_color, rotation, translation, correspondence
+(N,) int64, label; the
 per-point features a model takes from a batch (:func:`batch_features`) are read here for both
 training and evaluation.
 """
@@ -23,7 +24,10 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from ..core.config import Config
 
 __all__ = [
+    "PAIRINGS",
     "fit_point_count",
+    "independent_pairs",
+    "with_pairing",
     "SeededItems",
     "StepBatches",
     "collate_pairs",
@@ -42,6 +46,27 @@ def mix_seed(*parts: int) -> int:
     return int.from_bytes(digest, "little") >> 1
 
 
+def _fill_index(n: int, num_points: int, min_points: int, rng: np.random.Generator, what: str):
+    """Indices bringing a cloud of ``n`` points to the input size (None: leave it as it is)."""
+    if n == 0:
+        raise ValueError(f"The {what} cloud of a pair is empty.")
+    if n > num_points:
+        return np.sort(rng.choice(n, num_points, replace=False))
+    if n < min_points:
+        warnings.warn(
+            f"The {what} cloud has {n} points, fewer than the {min_points} the model samples; "
+            f"repeating random points to reach {num_points}.",
+            stacklevel=3,
+        )
+        return np.concatenate([np.arange(n), rng.choice(n, num_points - n, replace=True)])
+    return None
+
+
+def _take(item: dict, keys, idx: np.ndarray) -> dict:
+    index = torch.from_numpy(idx)
+    return {k: item[k][index] for k in keys if k in item}
+
+
 def fit_point_count(item: dict, num_points: int, min_points: int, rng: np.random.Generator) -> dict:
     """Bring each cloud of a pair item to the model's input size.
 
@@ -50,29 +75,82 @@ def fit_point_count(item: dict, num_points: int, min_points: int, rng: np.random
     set conv 1 samples) but at most ``num_points`` is left as it is: the learner takes any size.
     A cloud with fewer than ``min_points`` is filled up to ``num_points`` by repeating random
     points, with a warning, since the model cannot sample more centres than there are points.
+
+    How the target is reduced depends on the pair. A pair with one-to-one points (a
+    ``correspondence`` (N,) int64, the target index of each source point's moved image, -1 for
+    none; :class:`metareg.data.RigidPairs`) keeps them, as the paper's G = R S + t: one subset of
+    the source is drawn, and the target keeps the images of the kept source points, filled up to
+    ``num_points`` with target points that are the image of no source point (outliers, a crop's
+    other part), then with others, and shuffled; the correspondence is re-pointed into the new
+    target. A pair without one (scans, scene flow, :func:`independent_pairs`) has each cloud
+    reduced by its own independent draw, so that only a fraction of the kept target points are
+    images of kept source points.
     """
     out = dict(item)
-    for cloud_key, keys in (("source", _SOURCE_KEYS), ("target", _TARGET_KEYS)):
-        n = item[cloud_key].shape[0]
-        if n == 0:
-            raise ValueError(f"The {cloud_key} cloud of a pair is empty.")
-        if n > num_points:
-            idx = torch.from_numpy(np.sort(rng.choice(n, num_points, replace=False)))
-        elif n < min_points:
-            warnings.warn(
-                f"The {cloud_key} cloud has {n} points, fewer than the {min_points} the model samples; "
-                f"repeating random points to reach {num_points}.",
-                stacklevel=2,
-            )
-            idx = torch.from_numpy(
-                np.concatenate([np.arange(n), rng.choice(n, num_points - n, replace=True)])
-            )
-        else:
-            continue
-        for k in keys:
-            if k in item:
-                out[k] = item[k][idx]
+    n, m = item["source"].shape[0], item["target"].shape[0]
+    corr = item.get("correspondence")
+    src_idx = _fill_index(n, num_points, min_points, rng, "source")
+    if src_idx is not None:
+        out.update(_take(item, (*_SOURCE_KEYS, "correspondence"), src_idx))
+    if corr is None:
+        tgt_idx = _fill_index(m, num_points, min_points, rng, "target")
+        if tgt_idx is not None:
+            out.update(_take(item, _TARGET_KEYS, tgt_idx))
+        return out
+    if m == 0:
+        raise ValueError("The target cloud of a pair is empty.")
+    if m <= num_points:
+        tgt_idx = _fill_index(m, num_points, min_points, rng, "target")
+        if tgt_idx is None:
+            return out
+    else:
+        kept = out["correspondence"].numpy()
+        images = np.unique(kept[kept >= 0])
+        rest = np.setdiff1d(np.arange(m), images)
+        of_nothing = np.setdiff1d(rest, corr.numpy())  # the image of no source point at all
+        others = np.setdiff1d(rest, of_nothing)
+        fill = num_points - len(images)
+        first = rng.choice(of_nothing, min(fill, len(of_nothing)), replace=False)
+        second = rng.choice(others, fill - len(first), replace=False)
+        tgt_idx = rng.permutation(np.concatenate([images, first, second]))
+    out.update(_take(item, _TARGET_KEYS, tgt_idx))
+    new_position = np.full(m + 1, -1, np.int64)  # the extra slot maps -1 to -1
+    new_position[tgt_idx] = np.arange(len(tgt_idx))
+    out["correspondence"] = torch.from_numpy(new_position[out["correspondence"].numpy()])
     return out
+
+
+class IndependentPairs(Dataset):
+    """The pairs of ``dataset`` without their correspondences: a loader then reduces source and
+    target to the input size by independent draws (see :func:`fit_point_count`)."""
+
+    def __init__(self, dataset: Dataset):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, key) -> dict:
+        item = dict(self.dataset[key])
+        item.pop("correspondence", None)
+        return item
+
+
+def independent_pairs(dataset: Dataset) -> Dataset:
+    """``dataset`` with each pair's clouds sub-sampled independently (pairing 'independent')."""
+    return IndependentPairs(dataset)
+
+
+#: How a loader reduces a pair to the input size: 'one_to_one' keeps the correspondences of pairs
+#: that have them (the paper's protocol); 'independent' draws source and target separately.
+PAIRINGS = ("one_to_one", "independent")
+
+
+def with_pairing(dataset: Dataset, pairing: str) -> Dataset:
+    """``dataset`` as a loader should reduce it under ``pairing`` (one of :data:`PAIRINGS`)."""
+    if pairing not in PAIRINGS:
+        raise ValueError(f"pairing must be one of {', '.join(PAIRINGS)}, got {pairing!r}.")
+    return independent_pairs(dataset) if pairing == "independent" else dataset
 
 
 class SeededItems(Dataset):
@@ -196,9 +274,17 @@ def _loader(dataset, num_points: int, min_points: int, batches, num_workers: int
 
 
 def eval_loader(
-    dataset: Dataset, num_points: int, min_points: int, batch: int, seed: int = 0, num_workers: int = 0
+    dataset: Dataset,
+    num_points: int,
+    min_points: int,
+    batch: int,
+    seed: int = 0,
+    num_workers: int = 0,
+    pairing: str = "one_to_one",
 ) -> DataLoader:
-    """Evaluation loader: every item in order, sub-sampled with a seed fixed per index."""
+    """Evaluation loader: every item in order, sub-sampled with a seed fixed per index under
+    ``pairing`` (see :data:`PAIRINGS`)."""
+    dataset = with_pairing(dataset, pairing)
     keys = [(i, mix_seed(seed, 2, i)) for i in range(len(dataset))]
     batches = [keys[i : i + batch] for i in range(0, len(keys), batch)]
     return _loader(dataset, num_points, min_points, batches, num_workers)

@@ -7,6 +7,9 @@ baselines both become predictors, so every row of every table goes through the s
 
 Evaluation is deterministic: test pairs are seeded per item by the datasets, sub-sampling to the
 model's input size is seeded per index, and models run in eval mode (the VAE uses its mean).
+Pairs with one-to-one points (ModelNet-style) keep them when sub-sampled, the paper's protocol;
+``pairing='independent'`` sub-samples source and target separately instead
+(:func:`metareg.engine.batching.fit_point_count`).
 Memory stays flat over any number of pairs: metrics are accumulated as sums, not lists.
 """
 
@@ -63,6 +66,7 @@ def evaluate(
     num_points: int | None = None,
     progress: bool = False,
     num_workers: int = 0,
+    pairing: str = "one_to_one",
 ) -> dict:
     """Metrics of ``predictor`` over ``dataset``, per sample then averaged.
 
@@ -70,6 +74,9 @@ def evaluate(
         config: gives the input size (train.num_points, unless ``num_points``) and the minimum
             (learner.npoint[0]) clouds are brought to, and the chunk budget.
         limit: evaluate only the first ``limit`` items.
+        pairing: 'one_to_one' (a pair's target keeps the images of the kept source points) or
+            'independent' (each cloud sub-sampled by its own draw); see
+            :data:`metareg.engine.batching.PAIRINGS`.
     Returns:
         {metric: mean over samples, 'num_samples': n, 'num_ignored': k}. 'chamfer' is the
         Chamfer distance between the warped source and the target (mean squared nearest-neighbour
@@ -80,7 +87,13 @@ def evaluate(
     if len(dataset) == 0:
         raise ValueError("The evaluation dataset is empty.")
     loader = eval_loader(
-        dataset, num_points or config.train.num_points, config.learner.npoint[0], batch_size, 0, num_workers
+        dataset,
+        num_points or config.train.num_points,
+        config.learner.npoint[0],
+        batch_size,
+        0,
+        num_workers,
+        pairing,
     )
     acc = MetricAccumulator()
     bar = None
