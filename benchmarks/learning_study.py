@@ -32,21 +32,27 @@ from metareg.engine.train import training_seconds
 
 # name -> (configuration overrides on the cpu preset, extra train arguments, what it tests)
 BASE = {"train": {"lr_decay": 1.0, "steps": 2000}}
+# the long preset's rigid-shape learner and loss (metareg.reproduce.presets.LONG_SHAPES)
+PAIRS = {"learner": {"fe_nsample": 64}, "loss": {"cycle_weight": 0.0}}
 VARIANTS: dict[str, tuple[dict, list[str], str]] = {
     "base": ({}, ["--f3d"], "cpu preset, F3D, batch 16, lr 1e-3 constant"),
     "meta": ({}, [], "the same with the meta-learner (ours)"),
     # How a 2048-point pair is reduced to the 512 input points: the default keeps it one-to-one
-    # (the target is the moved image of the kept source, the paper's G = R S + t); these draw
-    # source and target separately, as every run before the one-to-one pairs did.
-    "base_independent": (
-        {},
+    # (the target is the moved image of the kept source, the paper's G = R S + t); the
+    # `_independent` variants draw source and target separately, as every run before the
+    # one-to-one pairs did. All four with the long preset's shape models' learner and loss (flow
+    # embedding over all 64 centres, no cycle term) for 2000 steps.
+    "f3d_pairs": (PAIRS, ["--f3d"], "long preset's F3D, one-to-one pairs"),
+    "f3d_pairs_independent": (
+        PAIRS,
         ["--f3d", "--pairing", "independent"],
-        "base, source and target sub-sampled independently",
+        "long preset's F3D, source and target sub-sampled independently",
     ),
-    "meta_independent": (
-        {},
+    "meta_pairs": (PAIRS, [], "long preset's ours, one-to-one pairs"),
+    "meta_pairs_independent": (
+        PAIRS,
         ["--pairing", "independent"],
-        "meta, source and target sub-sampled independently",
+        "long preset's ours, source and target sub-sampled independently",
     ),
     "fe_k64": ({"learner": {"fe_nsample": 64}}, ["--f3d"], "flow embedding sees all 64 target centres"),
     # The flow embedding's resolution: target centres at set conv 2 are an independent farthest
