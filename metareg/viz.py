@@ -28,6 +28,13 @@ __all__ = [
     "plot_latents",
     "plot_matrices",
     "render_registration",
+    "plot_method_diagram",
+    "plot_error_clouds",
+    "plot_per_category",
+    "plot_noise_sweep",
+    "plot_interpolation",
+    "plot_ball_vs_knn",
+    "plot_against",
     "COLORS",
 ]
 
@@ -275,6 +282,259 @@ def plot_matrices(matrices, titles, suptitle=None, symmetric=True):
     fig.colorbar(im, ax=list(axes), shrink=0.8)
     if suptitle:
         fig.suptitle(suptitle)
+    return fig
+
+
+def plot_method_diagram():
+    """The paper's model as a block diagram: the learner g with weights theta_1 + theta_2, the
+    task encoder f1 and the hypernetwork f2 that predicts theta_2 from the pair (Eq. 1-2, 6-10)."""
+    plt = _plt()
+    from matplotlib.patches import FancyBboxPatch
+
+    fig, ax = plt.subplots(figsize=(10, 4.6))
+    ax.set_xlim(0, 10), ax.set_ylim(0, 4.6), ax.set_axis_off()
+
+    def box(x, y, w, h, text, color, size=9):
+        ax.add_patch(FancyBboxPatch((x, y), w, h, boxstyle="round,pad=0.05", fc=color, ec="0.3", lw=1.0))
+        ax.text(x + w / 2, y + h / 2, text, ha="center", va="center", fontsize=size)
+
+    def arrow(a, b, text=None, dy=0.12):
+        ax.annotate("", xy=b, xytext=a, arrowprops=dict(arrowstyle="->", lw=1.2, color="0.25"))
+        if text:
+            ax.text((a[0] + b[0]) / 2, (a[1] + b[1]) / 2 + dy, text, ha="center", fontsize=8)
+
+    box(0.1, 3.3, 1.3, 0.7, "source $S$\n(N, 3)", "#f4c7c3")
+    box(0.1, 0.6, 1.3, 0.7, "target $G$\n(M, 3)", "#c8e6c9")
+    # meta-learner (top lane)
+    box(2.2, 3.2, 2.0, 0.9, "$f_1$: VAE task encoder\nTaskEncoder (Eq. 6-9)", "#fff3c4")
+    box(5.0, 3.2, 2.1, 0.9, "$f_2$: hypernetwork\nHyperNetwork (Eq. 10)", "#fff3c4")
+    ax.text(4.6, 4.35, "meta-learner $f_\\sigma$ ($\\sigma = \\sigma_1, \\sigma_2$)", ha="center", fontsize=9)
+    arrow((1.4, 3.65), (2.2, 3.65))
+    arrow((1.4, 0.95), (2.2, 3.35))
+    arrow((4.2, 3.65), (5.0, 3.65), "$L_S, L_G$")
+    # learner (bottom lane)
+    box(2.2, 1.3, 1.5, 1.0, "$g_1$\nset convs 1-2\n(Eq. 3)", "#d6e4f5")
+    box(4.1, 1.3, 1.5, 1.0, "$g_2$\nflow embedding\n(Eq. 4)", "#d6e4f5")
+    box(6.0, 1.3, 1.7, 1.0, "$g_3$\nset convs 3-4, up-convs,\nhead (Eq. 5)", "#d6e4f5")
+    ax.text(
+        4.95,
+        0.95,
+        "learner $g_{(\\theta_1, \\theta_2)}$: every layer a MetaLinear",
+        ha="center",
+        fontsize=9,
+    )
+    arrow((1.4, 3.45), (2.2, 2.1))
+    arrow((1.4, 0.95), (2.2, 1.5))
+    arrow((3.7, 1.8), (4.1, 1.8))
+    arrow((5.6, 1.8), (6.0, 1.8))
+    box(8.3, 1.45, 1.5, 0.7, "flow $v$ (N, 3)\n$S' = S + v$", "#d9d2e9")
+    arrow((7.7, 1.8), (8.3, 1.8))
+    # theta_2 into every block of the learner
+    box(7.5, 3.3, 2.3, 0.7, "$\\theta = \\theta_1 + \\theta_2$\n(per pair, Eq. 2)", "#eeeeee")
+    arrow((7.1, 3.65), (7.5, 3.65), "$\\theta_2$")
+    for x in (2.95, 4.85, 6.85):
+        ax.annotate(
+            "",
+            xy=(x, 2.3),
+            xytext=(8.2, 3.3),
+            arrowprops=dict(arrowstyle="->", lw=0.8, color="0.5", ls="--", connectionstyle="arc3,rad=0.1"),
+        )
+    fig.tight_layout()
+    return fig
+
+
+def plot_error_clouds(clouds, errors, titles, mask=None, up: str = "z", vmax=None, max_points=8192):
+    """Clouds coloured by per-point error, one panel per cloud, on one colour scale.
+
+    Args:
+        clouds: list of (N, 3) clouds (e.g. the source of one pair for every method).
+        errors: list of (N,) per-point errors ||v - v*||, one per cloud.
+        mask: optional (N,) bool (shared by all panels): points outside it (not scored, e.g.
+            occluded) are drawn small and grey.
+        vmax: top of the colour scale (default: the 98th percentile over all panels).
+    """
+    plt = _plt()
+    clouds, errors = [as_numpy(c) for c in clouds], [as_numpy(e) for e in errors]
+    m = np.ones(len(clouds[0]), bool) if mask is None else as_numpy(mask).astype(bool)
+    if vmax is None:
+        vmax = float(np.percentile(np.concatenate([e[m] for e in errors]), 98)) or 1.0
+    rng = np.random.default_rng(0)
+    keep = rng.permutation(len(clouds[0]))[:max_points]
+    fig = plt.figure(figsize=(4.6 * len(clouds) + 0.8, 4.4))
+    sc = None
+    for k, (p, e, t) in enumerate(zip(clouds, errors, titles)):
+        ax = fig.add_subplot(1, len(clouds), k + 1, projection="3d")
+        sel, off = keep[m[keep]], keep[~m[keep]]
+        if len(off):
+            _scatter(ax, p[off], "0.8", size=0.8, up=up, alpha=0.5)
+        q = p[sel]
+        x, y, z = q[:, 0], q[:, 1], q[:, 2]
+        if up == "y":
+            x, y, z = q[:, 0], -q[:, 2], q[:, 1]
+        elif up == "-y":
+            x, y, z = q[:, 0], q[:, 2], -q[:, 1]
+        sc = ax.scatter(
+            x, y, z, s=2.0, c=e[sel], cmap="inferno_r", vmin=0, vmax=vmax, depthshade=False, linewidths=0
+        )
+        _equal(ax, [p], up)
+        ax.view_init(20, -60)
+        ax.set_axis_off()
+        ax.set_title(t, fontsize=10)
+    fig.subplots_adjust(left=0, right=0.9, bottom=0.02, top=0.92, wspace=0.02)
+    cax = fig.add_axes([0.92, 0.15, 0.015, 0.7])
+    fig.colorbar(sc, cax=cax, label="per-point error $\\|v - v^*\\|$")
+    return fig
+
+
+def plot_per_category(names, rows: dict, ylabel: str = "EPE", title=None, paper: dict | None = None):
+    """Grouped bars per category: rows maps a method to its values, one per name; ``paper``
+    maps a method to one overall value drawn as a dashed line in the method's colour."""
+    plt = _plt()
+    methods = list(rows)
+    colours = {m: c for m, c in zip(methods, ["0.55", BLUE, "#ff7f0e", GREEN])}
+    x = np.arange(len(names))
+    width = 0.8 / len(methods)
+    fig, ax = plt.subplots(figsize=(max(8, 0.45 * len(names) + 2), 3.6))
+    for k, m in enumerate(methods):
+        ax.bar(x + (k - (len(methods) - 1) / 2) * width, rows[m], width, label=m, color=colours[m])
+    for m, v in (paper or {}).items():
+        ax.axhline(v, color=colours.get(m, "0.3"), ls="--", lw=1, label=f"{m}, paper (all categories)")
+    ax.set_xticks(x, names, rotation=60, ha="right", fontsize=8)
+    ax.set_ylabel(ylabel)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_noise_sweep(sweeps: dict, paper: dict | None = None, title=None):
+    """EPE against noise strength, one panel per kind of noise.
+
+    Args:
+        sweeps: kind label -> (x label, strengths, {method: EPEs}); the paper's strength should be
+            among the strengths.
+        paper: kind label -> (strength, {method: EPE}) drawn as hollow markers.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(sweeps), figsize=(4.0 * len(sweeps), 3.4))
+    axes = np.atleast_1d(axes)
+    styles = {0: ("o-", "0.45"), 1: ("s-", BLUE), 2: ("^-", "#ff7f0e")}
+    for ax, (kind, (xlabel, xs, methods)) in zip(axes, sweeps.items()):
+        for k, (m, ys) in enumerate(methods.items()):
+            fmt, c = styles[k % 3]
+            ax.plot(xs, ys, fmt, color=c, label=f"{m} (measured)", ms=4)
+            if paper and kind in paper and m in paper[kind][1]:
+                ax.plot(
+                    [paper[kind][0]],
+                    [paper[kind][1][m]],
+                    fmt[0],
+                    mfc="none",
+                    mec=c,
+                    ms=9,
+                    mew=1.5,
+                    label=f"{m}, paper",
+                )
+        ax.set_xlabel(xlabel), ax.set_title(kind), ax.grid(alpha=0.3)
+    axes[0].set_ylabel("EPE")
+    axes[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def plot_interpolation(cloud, centres, centre_values, values, up: str = "y"):
+    """3-NN interpolation: a scalar known only at the centres (left) carried to every point
+    (right) by the inverse-distance-weighted mean of its three nearest centres.
+
+    Args: cloud (N, 3); centres (S, 3); centre_values (S,); values (N,) the interpolated ones.
+    """
+    plt = _plt()
+    p, c = as_numpy(cloud), as_numpy(centres)
+    cv, v = as_numpy(centre_values), as_numpy(values)
+    lo, hi = float(min(cv.min(), v.min())), float(max(cv.max(), v.max()))
+    fig = plt.figure(figsize=(10.5, 4.6))
+    for k, (pts, vals, t, s) in enumerate(
+        ((c, cv, f"known at {len(c)} centres", 16), (p, v, f"3-NN interpolation to all {len(p)} points", 5))
+    ):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        if k == 0:
+            _scatter(ax, p, "0.8", size=2.0, up=up, alpha=0.5)
+        q = pts
+        x, y, z = q[:, 0], q[:, 1], q[:, 2]
+        if up == "y":
+            x, y, z = q[:, 0], -q[:, 2], q[:, 1]
+        sc = ax.scatter(
+            x, y, z, s=s, c=vals, cmap="viridis", vmin=lo, vmax=hi, depthshade=False, linewidths=0
+        )
+        _equal(ax, [p], up)
+        ax.view_init(20, -60)
+        ax.set_axis_off()
+        ax.set_title(t, fontsize=10)
+    fig.subplots_adjust(left=0, right=0.9, wspace=0.02)
+    fig.colorbar(sc, cax=fig.add_axes([0.92, 0.15, 0.015, 0.7]))
+    return fig
+
+
+def plot_ball_vs_knn(cloud, centres, ball_idx, knn_idx, radius: float, up: str = "y"):
+    """Ball query against kNN around the same centres.
+
+    Args: cloud (N, 3); centres (S, 3); ball_idx, knn_idx (S, K) neighbour indices into the cloud.
+    Left: the distinct points each ball holds (at most K, all within ``radius``; the first in index
+    order). Right: the K nearest points, however far they reach.
+    """
+    plt = _plt()
+    p, c = as_numpy(cloud), as_numpy(centres)
+    ball_idx, knn_idx = as_numpy(ball_idx).astype(int), as_numpy(knn_idx).astype(int)
+    colours = plt.get_cmap("tab10")
+    fig = plt.figure(figsize=(10.5, 4.8))
+    for k, (idx, t) in enumerate(
+        (
+            (ball_idx, f"ball query, r = {radius:g}, first {ball_idx.shape[1]}"),
+            (knn_idx, f"{knn_idx.shape[1]} nearest"),
+        )
+    ):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        _scatter(ax, p, "0.8", size=2.0, up=up, alpha=0.5)
+        for s in range(len(c)):
+            group = np.unique(idx[s])
+            reach = np.linalg.norm(p[group] - c[s], axis=1).max()
+            _scatter(
+                ax,
+                p[group],
+                [colours(s % 10)],
+                size=9,
+                up=up,
+                alpha=1.0,
+                label=f"{len(group)} distinct, reach {reach:.2f}",
+            )
+            _scatter(ax, c[s][None], "black", size=30, up=up, alpha=1.0)
+        _equal(ax, [p], up)
+        ax.view_init(20, -60)
+        ax.set_axis_off()
+        ax.set_title(t, fontsize=10)
+        ax.legend(fontsize=7, loc="upper right", markerscale=1.5)
+    fig.tight_layout()
+    return fig
+
+
+def plot_against(x, series: dict, xlabel: str, ylabel: str, logx: bool = False, title=None, paper=None):
+    """Lines of ``series`` (label -> values over ``x``); ``paper`` (label -> values) dashed grey."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.6, 3.4))
+    for label, ys in series.items():
+        ax.plot(x, ys, "o-", label=label, ms=4)
+    for label, ys in (paper or {}).items():
+        ax.plot(x, ys, "s--", color="0.55", label=label, ms=4)
+    if logx:
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(list(x), [str(v) for v in x])
+    ax.set_xlabel(xlabel), ax.set_ylabel(ylabel), ax.grid(alpha=0.3), ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
     return fig
 
 
