@@ -1,11 +1,11 @@
-"""The learning study of issue 13: what limits learning on SynthShapes40 within a CPU budget.
+"""The learning study: what limits learning on SynthShapes40 within a CPU budget.
 
 Each variant is one training (``python -m metareg train``) that changes one thing against the
 ``base`` run (the ``cpu`` preset, F3D unless it says "meta", batch 16, constant lr 1e-3), with
 validation on held-out *training* shapes every ``--val-every`` steps (never the test split).
 
-    python benchmarks/learning_study.py run --root /work/runs/study --jobs 2 [names...]
-    python benchmarks/learning_study.py report --root /work/runs/study --out results/study
+    python benchmarks/learning_study.py run --root runs/study --data-root data --jobs 2 [names...]
+    python benchmarks/learning_study.py report --root runs/study --out results/study
 
 ``run`` trains the named variants (default: all), ``jobs`` at a time with one thread each, and
 resumes a run whose checkpoint exists. ``report`` draws the validation EPE against training
@@ -247,7 +247,7 @@ def _draw(runs: dict[str, tuple[Path, str]], out: Path, ax1, ax2, summary: dict)
         if not val or not train:
             continue
         # Seconds at each validated step, from the training log (the time of earlier validations included).
-        # (summed over the sessions of a resumed run)
+        # (summed over the processes of a resumed run)
         seconds = {int(r["step"]): sec for r, sec in zip(train, training_seconds(train))}
         steps = [int(r["step"]) for r in val]
         sec = [seconds.get(s, float("nan")) for s in steps]

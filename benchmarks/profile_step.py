@@ -1,4 +1,4 @@
-"""Where a training step's time goes: by operation and by layer (issue 16's profile).
+"""Where a training step's time goes: by operation and by layer.
 
     python benchmarks/profile_step.py --preset cpu --threads 2 [--meta] [--json out.json]
 

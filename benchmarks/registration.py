@@ -285,7 +285,7 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
     lines = ["| condition | rule | < 2 deg | < 5 deg |", "|---|---|---|---|"]
     for cond in conditions:
         errors = {m: [] for m in margins}
-        three = []  # the rule of 2026-12-15: network, centroids, identity; the largest inlier share
+        three = []  # the earlier rule: network, centroids, identity; the largest inlier share
         three_tied = []  # the same three starts, register's tie rule (at its TIE_MARGIN, 0.1)
         for i in range(pairs):
             src, tgt, R, t = make_pair(i, cond, split="train")

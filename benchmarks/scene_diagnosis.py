@@ -1,20 +1,20 @@
 """Why a scene-flow run sits at the zero flow: two checks on the `long` preset's scene models.
 
-    python benchmarks/scene_diagnosis.py fit --data-root /work/data [--steps 150] [--lr 1e-3] \
+    python benchmarks/scene_diagnosis.py fit --data-root data [--steps 150] [--lr 1e-3] \
         [--resample] [section.field=value ...]
-    python benchmarks/scene_diagnosis.py predict --data-root /work/data \
-        --checkpoint /work/runs/long/long/flyingshapes3d/f3d/checkpoint.pt
-    python benchmarks/scene_diagnosis.py occupancy --data-root /work/data [--radius 1.5 3 6 12]
-    python benchmarks/scene_diagnosis.py bounds --data-root /work/data [--dataset synthshapes40] \
+    python benchmarks/scene_diagnosis.py predict --data-root data \
+        --checkpoint metareg/pretrained/long/flyingshapes3d/f3d.pt
+    python benchmarks/scene_diagnosis.py occupancy --data-root data [--radius 1.5 3 6 12]
+    python benchmarks/scene_diagnosis.py bounds --data-root data [--dataset synthshapes40] \
         [--split test]
-    python benchmarks/scene_diagnosis.py pairs --data-root /work/data \
+    python benchmarks/scene_diagnosis.py pairs --data-root data \
         --checkpoint metareg/pretrained/long/flyingshapes3d/meta_v128.pt [--dataset synthshapes40_posed]
-    python benchmarks/scene_diagnosis.py theta --data-root /work/data \
+    python benchmarks/scene_diagnosis.py theta --data-root data \
         --checkpoint metareg/pretrained/long/flyingshapes3d/meta_v128.pt [--dataset synthshapes40]
-    python benchmarks/scene_diagnosis.py curves --out results/long/scene_diagnosis/curves.png \
-        paper=results/long/runs/flyingshapes3d_f3d r15=results/long/scene_diagnosis/r15
-    python benchmarks/scene_diagnosis.py variant --data-root /work/data --steps 300 \
-        --out /work/runs/scene_variants/no_cycle loss.cycle_weight=0
+    python benchmarks/scene_diagnosis.py curves --out curves.png \
+        f3d=runs/long/flyingshapes3d/f3d ours=runs/long/flyingshapes3d/meta_v128
+    python benchmarks/scene_diagnosis.py variant --data-root data --steps 300 \
+        --out runs/scene_variants/no_cycle loss.cycle_weight=0
 
 ``fit``: a fresh F3D of the `long` scene configuration trained on four fixed *training* scenes
 (the trainer's loss, Adam at lr 1e-3, one thread; ``--resample``: other random points of the

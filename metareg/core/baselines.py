@@ -156,8 +156,8 @@ def icp(
     transform (Kabsch) from the original source to the matches. A sample stops when its mean
     match distance improves by less than ``tolerance`` (or after ``max_iterations``) and keeps
     its transform from then on, so that its result does not depend on the other samples of the
-    batch (it did before 2026-12-17: converged samples went on iterating while any other did,
-    and on FlyingShapes3D's test scenes the batched ICP scored EPE 0.323 against 0.315 alone).
+    batch (letting converged samples go on iterating while any other did made FlyingShapes3D's
+    test scenes score EPE 0.323 batched against 0.315 alone).
 
     Args:
         source (B, N, 3), target (B, M, 3).

@@ -95,8 +95,8 @@ class SharedMLP(nn.Module):
         # statistics over the pairs of a batch while theta_2 gives every pair its own weights, so
         # a pair whose weights scale its activations up takes over the statistics and every other
         # pair's activations are normalised towards a constant; the effect compounds layer by
-        # layer. Measured on the long preset's scene model (results/long/scene_diagnosis/
-        # pair_batchnorm/): at the flow head, one pair of 16 had activations 2600 x the median
+        # layer. Measured on the long preset's scene model (`benchmarks/scene_diagnosis.py pairs`,
+        # results/long/README.md): at the flow head, one pair of 16 had activations 2600 x the median
         # pair's, the other 15 predicted the zero flow. Dividing by the RMS removes each pair's
         # overall scale, keeps its pattern across points and channels, and depends on the pair
         # alone, so training and evaluation see the same.

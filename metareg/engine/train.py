@@ -75,9 +75,9 @@ class TrainingStep(nn.Module):
 def training_seconds(rows: list[dict]) -> list[float]:
     """The whole run's training seconds at every row of a train.csv (rows as dicts, in order).
 
-    Logs written before 2026-12-16 restarted their clock at 0 in every resumed session; where
-    the seconds drop, the session before is added (up to its last row kept, the checkpoint's
-    step: the log is cut back to it on resume). Newer logs count the whole run and pass through.
+    Older logs restarted their clock at 0 each time their run was resumed; where the seconds
+    drop, the part of the run before is added (up to its last row kept, the checkpoint's step:
+    the log is cut back to it on resume). Logs that count the whole run pass through.
     """
     out, offset, previous = [], 0.0, None
     for row in rows:
@@ -178,8 +178,8 @@ class Trainer:
 
         torch.manual_seed(config.train.seed)
         self.step = 0
-        # Training seconds before this process (a resumed run's earlier sessions, up to the
-        # checkpoint), so that the logged seconds count the whole run, not the last session.
+        # Training seconds before this process (a resumed run's earlier processes, up to the
+        # checkpoint), so that the logged seconds count the whole run, not its last part.
         self._seconds_before, self._fit_started = 0.0, None
         if resume:
             if not self.checkpoint_path.is_file():
@@ -236,7 +236,7 @@ class Trainer:
 
     @property
     def seconds(self) -> float:
-        """Wall-clock seconds of training so far, over every session of a resumed run (the time
+        """Wall-clock seconds of training so far, over every process of a resumed run (the time
         of steps lost to an interruption after the last checkpoint is not counted)."""
         if self._fit_started is None:
             return self._seconds_before

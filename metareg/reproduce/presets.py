@@ -78,7 +78,7 @@ LONG_SCENES = {
 #: (ours), 1.69 h (LM) and 2.52 h (EM), two side by side at one thread each on the AMD EPYC 2-core
 #: machine (2026-12-18/19). Test EPE of the shipped models F3D 0.2494, ours 0.2459, EM 0.2028, LM
 #: 0.4236 against ICP's 0.3153 and the zero flow's 0.5780 (results/long/README.md). A run resumes
-#: across sessions (`--runs`).
+#: from its checkpoint in the runs folder (`--runs`).
 LONG_SCENE_STEPS = 4500
 
 REPRO_PRESETS = {

@@ -210,7 +210,7 @@ class Reproduction:
         last = trainer.fit()
         self.trained[f"{dataset}/{run}"] = {
             "steps": trainer.step,
-            # the whole run's seconds, over every session of a resumed one (as the logs count them)
+            # the whole run's seconds, over every process of a resumed one (as the logs count them)
             "train_seconds": round(trainer.seconds, 1),
             "checkpoint": str(ckpt),
             "final_train_row": {k: v for k, v in last.items() if k != "val"},
