@@ -222,7 +222,7 @@ def _rows(path: Path) -> list[dict]:
 
 def _folder(run: Path, out: Path, name: str) -> Path:
     """A run's logs: its run folder, else the copy a report kept in ``out/runs/name`` (the run
-    folders live outside the work tree and a new machine may not have them)."""
+    folders live outside the work tree and another machine may not have them)."""
     return run if (run / "val.csv").exists() else out / "runs" / name
 
 
