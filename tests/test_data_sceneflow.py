@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from picture_checks import hue_masks, read_rgb
 from scipy.spatial import cKDTree
 
 from metareg.data import FlyingThings3DNpz, HPLFlowNetFolders, KITTISceneFlowNpz
@@ -210,7 +211,13 @@ def test_scene_flow_picture(flyingshapes, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         path = render_scene_flow(z["points1"], z["points2"], z["flow"], tmp_path / "flow.png", up="-y")
-    assert open(path, "rb").read()[:4] == b"\x89PNG"
+    rgb = read_rgb(path)
+    assert rgb.shape == (600, 700, 3)  # 7 x 6 inches at 100 dpi
+    # Frame 1 red, frame 2 green, frame 1 + flow blue, each drawn over a good part of the plot
+    # (the left 60 % of the picture holds no legend).
+    masks = hue_masks(rgb[:, :420])
+    shares = {c: m.mean() for c, m in masks.items()}
+    assert all(share > 2e-3 for share in shares.values()), shares
 
 
 def _data_script():

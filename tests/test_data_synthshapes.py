@@ -3,6 +3,7 @@
 import h5py
 import numpy as np
 import pytest
+from picture_checks import centroid, read_rgb
 
 from metareg.data import MODELNET40_CATEGORIES, ModelNet40H5, generate_synthshapes40, synth_shape
 from metareg.data.pictures import render_category_grid
@@ -90,5 +91,19 @@ def test_unknown_category_is_an_error():
 
 def test_category_grid_picture(tiny, tmp_path):
     path = render_category_grid(tiny, tmp_path / "grid.png", per_category=2)
-    data = open(path, "rb").read()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    rgb = read_rgb(path)
+    H, W, _ = rgb.shape
+    assert (H, W) == (7040, 484)  # 40 rows of 1.6 inches, 2 x 1.6 + 1.2 inches wide, at 110 dpi
+    # Every one of the 80 panels shows a cloud coloured by height (viridis): its yellow (high)
+    # points lie above its purple (low) ones where y is drawn up, as the HDF5 convention has it.
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    coloured = rgb.max(-1) - rgb.min(-1) > 0.2  # not white, grey or black (the titles)
+    yellow, purple = (r > 0.6) & (g > 0.6) & (b < 0.4), (g < 0.25) & (b > 0.2) & (0.15 < r) & (r < 0.45)
+    upright = 0
+    for row in range(40):
+        for col in range(2):
+            cell = (slice(row * H // 40, (row + 1) * H // 40), slice(col * W // 2, (col + 1) * W // 2))
+            assert coloured[cell].sum() > 300, (row, col)
+            assert yellow[cell].any() and purple[cell].any(), (row, col)
+            upright += centroid(yellow[cell])[0] < centroid(purple[cell])[0]
+    assert upright >= 70, upright

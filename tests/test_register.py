@@ -8,6 +8,7 @@ import warnings
 import numpy as np
 import pytest
 import torch
+from picture_checks import centroid, hue_masks, read_rgb
 from torch import nn
 
 import metareg.register as reg
@@ -132,6 +133,57 @@ def test_same_seed_same_result_and_samplings_average(tiny):
     a, b = register(s, t, model=tiny, seed=4), register(s, t, model=tiny, seed=4)
     np.testing.assert_array_equal(a.flow, b.flow)
     assert register(s, t, model=tiny, samplings=1).samplings == 1
+
+
+def _flow_truth(s, R, t_model):
+    """The user-space flow of a model predicting x -> R x + t_model in model space (register's
+    frame x -> (x - c) * scale): R (x - c) - (x - c) + t_model / scale."""
+    center, scale = normalisation(s)
+    return (s - center) @ R.T - (s - center) + t_model / scale
+
+
+def test_flow_mode_returns_the_models_flow_with_its_sign_and_size():
+    # Exactly num_points source points: every one is sampled, so each gets the model's own flow,
+    # carried back to the user's units (far from the origin, 40 units across).
+    s, _, R, _ = _posed(n=128, angles=(0.2, -0.3, 0.25))
+    t_model = np.array([1.0, -2.0, 0.5])
+    truth = _flow_truth(s, R, t_model)
+    r = register(s, s + truth, model=RigidFlow(R, t_model))
+    assert np.linalg.norm(truth, axis=1).min() > 1.0  # a motion of several units at every point
+    np.testing.assert_allclose(r.flow, truth, rtol=0, atol=1e-5 * np.abs(truth).max())
+    np.testing.assert_allclose(r.warped, s + truth, rtol=0, atol=1e-5 * np.abs(truth).max())
+
+
+def test_flow_mode_seed_draws_the_sampling_and_carries_the_flow_to_the_rest(monkeypatch):
+    # 1000 source points, one sampling of 128: the sampled points keep the model's exact flow,
+    # the others get the inverse-distance mix of their 3 nearest sampled neighbours' flows. Another
+    # seed draws other points.
+    s, _, R, _ = _posed(n=1000, angles=(0.2, -0.3, 0.25))
+    t_model = np.array([1.0, -2.0, 0.5])
+    truth = _flow_truth(s, R, t_model)
+    target = (s + truth)[:700]
+    drawn = []
+    original = reg._sample_indices
+
+    def recording(n, k, rng):
+        idx = original(n, k, rng)
+        if n == len(s):  # the source's sampling (the target has another size)
+            drawn.append(idx)
+        return idx
+
+    monkeypatch.setattr(reg, "_sample_indices", recording)
+    flows = [register(s, target, model=RigidFlow(R, t_model), seed=seed, samplings=1).flow for seed in (0, 1)]
+    assert len(drawn) == 2 and len(set(drawn[0]) ^ set(drawn[1])) > 100
+    size = np.linalg.norm(truth, axis=1)
+    for flow, idx in zip(flows, drawn):
+        err = np.linalg.norm(flow - truth, axis=1)
+        rest = np.setdiff1d(np.arange(len(s)), idx)
+        assert err[idx].max() < 1e-5 * size.max()
+        # Interpolating a linear field between neighbours a few units apart: a few % off, the
+        # right way (a negated flow would be 200 % off).
+        assert np.median(err[rest] / size[rest]) < 0.2
+        assert (err[rest] > 1e-3 * size.max()).mean() > 0.5  # ... and not by a copy of the truth
+    assert np.abs(flows[0] - flows[1]).max() > 1e-2 * size.max()
 
 
 def test_normalisation_is_the_training_frame():
@@ -260,10 +312,34 @@ def test_checkpoint_lookup(checkpoint, tmp_path, monkeypatch):
     assert register(s, t).flow.shape == (128, 3)  # the default file, loaded
 
 
-def test_render_matplotlib(tmp_path):
-    s, t = _clouds(200, 150)
-    path = render_registration(s, t, s + 0.1, tmp_path / "pic.png", backend="matplotlib")
-    assert path.stat().st_size > 10_000
+def _check_registration_picture(path, size):
+    """Before (left half): source red and target green, no blue; after (right half): warped blue
+    and target green, no red; ``size`` (width, height) pixels. Returns the colour masks."""
+    rgb = read_rgb(path)
+    assert rgb.shape[:2] == (size[1], size[0])
+    masks = hue_masks(rgb)
+    half = rgb.shape[1] // 2
+    left = {k: m[:, :half] for k, m in masks.items()}
+    right = {k: m[:, half:] for k, m in masks.items()}
+    assert left["red"].mean() > 1e-3 and left["green"].mean() > 1e-3 and not left["blue"].any()
+    assert right["blue"].mean() > 1e-3 and right["green"].mean() > 1e-3 and not right["red"].any()
+    return left, right
+
+
+def test_render_matplotlib_draws_each_cloud_where_it_lies(tmp_path):
+    # The source lies 4 units off the target; the "warped" cloud is another sampling of the
+    # target's blob, so after the registration blue sits on green and before red does not.
+    # (The pyvista picture is checked by the command-line test below.)
+    g = np.random.default_rng(0)
+    t = g.normal(size=(300, 3))
+    s, w = g.normal(size=(300, 3)) + [4.0, 0.0, 0.0], g.normal(size=(300, 3))
+    path = render_registration(s, t, w, tmp_path / "pic.png", backend="matplotlib")
+    size = (1200, 600)
+    left, right = _check_registration_picture(path, size)
+    # One camera for both panels: the target is drawn at the same place in each half.
+    assert np.abs(centroid(left["green"]) - centroid(right["green"])).max() < 0.02 * size[0]
+    assert np.abs(centroid(right["blue"]) - centroid(right["green"])).max() < 0.03 * size[0]
+    assert np.abs(centroid(left["red"]) - centroid(left["green"])).max() > 0.06 * size[0]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -295,7 +371,7 @@ def test_cli_writes_every_file(checkpoint, tmp_path, capsys):
     matrix = np.loadtxt(T)
     assert matrix.shape == (4, 4) and np.allclose(matrix[3], [0, 0, 0, 1])
     np.testing.assert_allclose(matrix[:3, :3] @ matrix[:3, :3].T, np.eye(3), atol=1e-9)
-    assert pic.stat().st_size > 10_000
+    _check_registration_picture(pic, (1600, 800) if read_rgb(pic).shape[1] == 1600 else (1200, 600))
 
 
 def test_cli_mesh_source_writes_ply_by_default(checkpoint, tmp_path, monkeypatch):

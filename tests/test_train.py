@@ -58,15 +58,30 @@ def test_batches_do_not_depend_on_worker_count():
     assert one[0].shape == (2, 128, 3)  # sub-sampled to the model's input size
 
 
-def test_resume_gives_bit_identical_parameters(tmp_path):
+def _lrs(run):
+    import csv
+
+    return {int(r["step"]): float(r["lr"]) for r in csv.DictReader((run / "train.csv").open())}
+
+
+def test_resume_across_learning_rate_decays_gives_bit_identical_parameters(tmp_path):
+    # Decay x0.5 every 2 steps; the checkpoint at step 3 falls between two decays, so a resumed
+    # scheduler that restarted its count (or an optimiser back at the initial lr) would decay at
+    # steps 5 and 7 instead of 4 and 6, and train steps 4-7 with other rates.
+    cfg = _config(7, lr=1e-3, lr_decay=0.5, lr_decay_steps=2)
     data = RigidPairs(_clouds(), train=True)
-    full = Trainer(_config(6), data, tmp_path / "full", ckpt_every=3, progress=False)
+    full = Trainer(cfg, data, tmp_path / "full", ckpt_every=3, log_every=1, progress=False)
     full.fit()
-    part = Trainer(_config(6), data, tmp_path / "part", ckpt_every=3, progress=False)
+    part = Trainer(cfg, data, tmp_path / "part", ckpt_every=3, log_every=1, progress=False)
     part.fit(3)
-    resumed = Trainer(_config(6), data, tmp_path / "part", ckpt_every=3, progress=False, resume=True)
+    resumed = Trainer(cfg, data, tmp_path / "part", ckpt_every=3, log_every=1, progress=False, resume=True)
     assert resumed.step == 3
     resumed.fit()
+    # The rate logged after step s is the one step s + 1 uses: 1e-3 * 0.5 ** (s // 2), by hand.
+    by_hand = {s: 1e-3 * 0.5 ** (s // 2) for s in range(1, 8)}
+    assert _lrs(tmp_path / "full") == pytest.approx(by_hand, rel=1e-12)
+    assert _lrs(tmp_path / "part") == pytest.approx(by_hand, rel=1e-12)
+    assert resumed.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3 * 0.5**3, rel=1e-12)
     a, b = _params(full.model), _params(resumed.model)
     assert a.keys() == b.keys()
     assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])][:3]
