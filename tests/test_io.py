@@ -107,6 +107,32 @@ def test_binary_ply_triangle_mesh_is_sampled(tmp_path):
     np.testing.assert_array_equal(again["points"], d["points"])  # seeded
 
 
+def test_mesh_sampling_follows_triangle_area(tmp_path):
+    # Four separate right triangles in the plane z = 0 with areas 1, 2, 4 and 8: each gets its
+    # area's share of the points (1/15 ... 8/15). 6000 points: a share's standard deviation is at
+    # most 0.0065, so 0.025 is about four of them, where sampling every face equally (1/4 each)
+    # would be off by 0.18 for the smallest and 0.28 for the largest.
+    areas = np.array([1.0, 2.0, 4.0, 8.0])
+    legs = np.sqrt(2 * areas)
+    x0 = np.concatenate([[0.0], np.cumsum(legs + 1.0)[:-1]])
+    verts = np.concatenate([[[x, 0, 0], [x + a, 0, 0], [x, a, 0]] for x, a in zip(x0, legs)])
+    off = "OFF\n12 4 0\n" + "".join(" ".join(map(str, p)) + "\n" for p in verts)
+    off += "".join(f"3 {3 * i} {3 * i + 1} {3 * i + 2}\n" for i in range(4))
+    (tmp_path / "strip.off").write_text(off)
+    p = read_points(tmp_path / "strip.off", num_mesh_points=6000, seed=0)["points"]
+    assert p.shape == (6000, 3) and np.abs(p[:, 2]).max() == 0
+    inside = [
+        (p[:, 0] >= x - 1e-9) & (p[:, 1] >= -1e-9) & ((p[:, 0] - x) + p[:, 1] <= a + 1e-9)
+        for x, a in zip(x0, legs)
+    ]
+    counts = np.sum(inside, axis=1)
+    assert counts.sum() == 6000  # every point lies on one of the triangles
+    np.testing.assert_allclose(counts / 6000, areas / areas.sum(), atol=0.025)
+    # Uniform inside each triangle too: the points' mean is the triangle's centroid (x + a/3, a/3).
+    for x, a, on in zip(x0, legs, inside):
+        np.testing.assert_allclose(p[on, :2].mean(0), [x + a / 3, a / 3], atol=0.05 * a)
+
+
 def test_ascii_ply_quad_mesh(tmp_path):
     v, quads = _cube()
     text = "ply\nformat ascii 1.0\nelement vertex 8\nproperty float x\nproperty float y\nproperty float z\n"
