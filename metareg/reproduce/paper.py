@@ -39,4 +39,6 @@ PAPER = {
 
 TABLES = ("table1", "table2", "table3", "table4", "table5")
 
-NOISE_LABEL = {"gd": "G.D.", "di": "D.I.", "po": "P.O."}
+#: Table 3's rows: noise kind -> label. 'di' is the paper's D.I. (one centre and its moved position);
+#: 'di2' crops around two independent centres, another reading of the paper's sentence, kept beside it.
+NOISE_LABEL = {"gd": "G.D.", "di": "D.I.", "di2": "D.I. (two centres)", "po": "P.O."}

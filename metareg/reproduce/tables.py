@@ -113,10 +113,16 @@ def _table3(r: Reproduction, started):
         rows[f"F3D + {label}"] = r.evaluate(model_predictor(f3d), ds, fc, noise=noise)
         rows[f"ours + {label}"] = r.evaluate(model_predictor(meta), ds, mc, noise=noise)
     notes = [
-        f"data: {ds} unseen categories 20-39 with noise on source and target: G.D. Gaussian std 0.05, "
-        "D.I. 1536 nearest points of a random point kept, P.O. 148 uniform outliers in [-10, 10]^3",
+        f"data: {ds} unseen categories 20-39 with noise on source and target of the 2048-point pair: "
+        "G.D. Gaussian std 0.05; D.I. a random source point and its moved position, the source keeping "
+        "its 1536 points nearest to the first and the target its 1536 nearest to the second (the "
+        "paper's 'a point ... from both the source and target'); D.I. (two centres) 1536 nearest "
+        "points of a random source point and of an independent random target point; P.O. 148 uniform "
+        "outliers in [-10, 10]^3",
         "models: the Table 2 models (seed 0), no retraining",
-        "clouds larger than the model's input size are randomly sub-sampled to it (seeded per pair)",
+        "clouds larger than the model's input size are then sub-sampled to it (seeded per pair), one-to-"
+        "one: the target keeps the images of the kept source points (filled with points that are the "
+        "image of none: outliers, the other crop's part)",
     ]
     return r.write("table3", rows, notes, started)
 
