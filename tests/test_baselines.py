@@ -54,10 +54,40 @@ def test_icp_recovers_a_small_rigid_motion_from_shuffled_points():
     torch.testing.assert_close(flow, moved - s, atol=1e-3, rtol=0)
 
 
-def test_icp_stops_at_the_iteration_cap():
-    s, moved, _, _ = _rigid()
-    flow, _, _ = icp(s, moved, max_iterations=1)
-    assert flow.abs().sum() > 0  # one refit happened
+def _kabsch_by_hand(a, b):
+    """The rigid fit a -> b of one pair (N, 3) in float64 numpy, by the SVD of the covariance."""
+    ca, cb = a.mean(0), b.mean(0)
+    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return R, cb - R @ ca
+
+
+def test_icp_stops_at_the_iteration_cap(monkeypatch):
+    import metareg.core.baselines as baselines
+
+    # A 20-degree turn of a blob takes ICP many iterations; a cap of k must give exactly the
+    # transform of k match-and-refit steps, done here by hand, and make exactly k refits.
+    s, moved, R_true, _ = _rigid(B=1, N=200, seed=1)
+    fits = []
+    fit_rigid = baselines.fit_rigid
+    monkeypatch.setattr(baselines, "fit_rigid", lambda *a: fits.append(1) or fit_rigid(*a))
+    _, R_free, _ = icp(s, moved)
+    assert len(fits) > 5, "the pair converges too fast to test a cap"
+    a, b = s[0].double().numpy(), moved[0].double().numpy()
+    R, t = np.eye(3), np.zeros(3)
+    for k in (1, 2, 3):
+        fits.clear()
+        flow, R_k, t_k = icp(s, moved, max_iterations=k)
+        assert len(fits) == k
+        # Step k by hand: match the source as moved by step k - 1 to its nearest targets, refit.
+        nearest = (((a @ R.T + t)[:, None] - b[None]) ** 2).sum(-1).argmin(1)
+        R, t = _kabsch_by_hand(a, b[nearest])
+        np.testing.assert_allclose(R_k[0].double().numpy(), R, atol=1e-5)
+        np.testing.assert_allclose(t_k[0].double().numpy(), t, atol=1e-4)
+        torch.testing.assert_close(flow, s @ R_k.transpose(1, 2) + t_k[:, None] - s)
+        # ... and it is still on its way: farther from the answer than the uncapped run.
+        assert (R_k - R_true).abs().max() > 10 * (R_free - R_true).abs().max()
 
 
 def test_icp_result_of_a_pair_does_not_depend_on_its_batch_mates():
