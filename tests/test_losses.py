@@ -1,6 +1,7 @@
 """Losses on hand-computed cases and against brute force."""
 
 import dataclasses
+import math
 
 import pytest
 import torch
@@ -75,6 +76,67 @@ def _model(**loss):
     return MetaRegistration(dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, **loss)))
 
 
+class _HandModel(torch.nn.Module):
+    """A model whose every output is known: flow = alpha (target - source) point by point, and
+    fixed reconstructions, codes and theta_2. Records the clouds each pass was given."""
+
+    def __init__(self, **loss):
+        super().__init__()
+        cfg = preset("tiny")
+        self.config = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, **loss))
+        self.meta_enabled = True
+        self.alpha = torch.nn.Parameter(torch.tensor(0.5))
+        self.calls = []
+
+    def forward(self, source, target, source_features=None, target_features=None):
+        self.calls.append((source, target))
+        B = source.shape[0]
+        return {
+            "flow": self.alpha * (target - source),
+            "recon_s": source + torch.tensor([0.0, 0.0, 1.0]),  # every point 1 off along z
+            "recon_g": target + torch.tensor([0.0, 0.0, 2.0]),  # 2 off
+            "mean_s": torch.tensor([[1.0, 0.0]]).expand(B, 2),
+            "log_std_s": torch.zeros(B, 2),
+            "mean_g": torch.zeros(B, 2),
+            "log_std_g": torch.tensor([[math.log(2.0), 0.0]]).expand(B, 2),
+            "theta_2": {"layer": torch.ones(B, 2, 2)},
+        }
+
+
+def test_registration_loss_terms_and_weights_by_hand():
+    # Three source points 10 apart on x, each moved by d = (0, 2), (0, 4), (0, 6) along y: the
+    # model predicts v = d / 2, so S + v is halfway and every nearest neighbour is the point's own.
+    s = torch.tensor([[[0.0, 0, 0], [10, 0, 0], [20, 0, 0]]])
+    d = torch.tensor([[[0.0, 2, 0], [0, 4, 0], [0, 6, 0]]])
+    weights = dict(flow_weight=1.5, cycle_weight=0.3, chamfer_weight=2.0, recon_weight=0.7)
+    model = _HandModel(**weights, kl_weight=0.01, theta_weight=0.5)
+    total, terms, out = registration_loss(model, s, s + d, d)
+    by_hand = {
+        "flow": 1.5 * (1 + 2 + 3) / 3,  # |v - v*| = |d| / 2
+        # The cycle pass on (S + v, S) predicts v' = -v / 2: |v + v'| = |d| / 4.
+        "cycle": 0.3 * (0.5 + 1 + 1.5) / 3,
+        "chamfer": 2.0 * 2 * (1 + 4 + 9) / 3,  # S + v is |d| / 2 from its target, both ways
+        "recon": 0.7 * (2 * 1 + 2 * 4),  # CD(S_rec, S) = 1 + 1, CD(G_rec, G) = 4 + 4
+        # KL_S = 0.5 (1^2 + 1 - 1 - 0); KL_G = 0.5 (0 + 2^2 - 1 - 2 log 2)
+        "kl": 0.01 * (0.5 + 0.5 * (3 - 2 * math.log(2))),
+        "theta": 0.5 * 4,  # four ones squared
+    }
+    assert set(terms) == set(by_hand)
+    for name, value in by_hand.items():
+        assert terms[name].item() == pytest.approx(value, rel=1e-6), name
+    assert total.item() == pytest.approx(sum(by_hand.values()), rel=1e-6)
+    # Two passes: (S, G), then (S + v, S) with S + v entering as data, without a gradient.
+    (s1, g1), (s2, g2) = model.calls
+    assert s1 is s and g2 is s
+    torch.testing.assert_close(s2, s + d / 2)
+    assert out["flow"].requires_grad and not s2.requires_grad
+    # d total / d alpha by hand at alpha = 1/2, with v detached in the second pass (v' = -alpha v):
+    # flow 1.5 * -mean|d| = -6; cycle 0.3 * (1 - 1/2) mean|d| = 0.6; chamfer
+    # 2 * 2 * -2 (1 - alpha) mean|d|^2 = -224/3. Through S + v the cycle part would be 0.
+    total.backward()
+    assert model.alpha.grad.item() == pytest.approx(-6 + 0.6 - 224 / 3, rel=1e-6)
+
+
 def test_registration_loss_terms_and_cycle_pass():
     torch.manual_seed(0)
     model = _model().eval()
@@ -84,10 +146,12 @@ def test_registration_loss_terms_and_cycle_pass():
     total, terms, out = registration_loss(model, s, t, t - s)
     assert set(terms) == {"flow", "cycle", "recon", "kl"}
     torch.testing.assert_close(total, sum(terms.values()))
-    # The cycle term equals lambda * mean |v + v'| with v' predicted for (S + v, S).
+    # The cycle term equals lambda * mean |v + v'| with v' predicted for (S + v, S), and the
+    # flow term mean |v - v*|, on the real model.
     v = out["flow"]
     v_back = model(s + v, s)["flow"]
     torch.testing.assert_close(terms["cycle"], 0.3 * (v + v_back).norm(dim=-1).mean())
+    torch.testing.assert_close(terms["flow"], (v - (t - s)).norm(dim=-1).mean())
 
 
 def test_theta_weight_penalises_the_size_of_theta_2():
