@@ -222,6 +222,30 @@ def test_theta_2_of_a_pair_does_not_depend_on_its_batch():
     torch.testing.assert_close(hyper(zs[:1], zg[:1])["a"], alone)  # and evaluates the same
 
 
+def test_theta_2_depends_on_the_targets_encoding():
+    # A pair's weights come from both clouds' codes: another target gives another theta_2 for
+    # the same source, and theta_2 is f2(L_S, L_G) with each code in its own place.
+    torch.manual_seed(0)
+    model = MetaRegistration(preset("tiny")).eval()
+    with torch.no_grad():
+        model.hyper.basis.normal_(0, 0.05)  # its last layer starts at zero
+    s, t = _pair(B=1, seed=3)
+    other = t.flip(-1) * 0.5  # another shape
+    a, b = model.encode_task(s, t), model.encode_task(s, other)
+    assert not torch.allclose(a["latent_g"], b["latent_g"])
+    torch.testing.assert_close(a["latent_s"], b["latent_s"])
+    for key, theta in a["theta_2"].items():  # 4-9 % of each layer's largest weight here
+        assert (theta - b["theta_2"][key]).abs().max() > 0.01 * theta.abs().max(), key
+    by_hand = model.hyper(model.encoder(s)["mean"], model.encoder(t)["mean"])  # eval: latent = mean
+    swapped = model.hyper(model.encoder(t)["mean"], model.encoder(s)["mean"])
+    for key, theta in a["theta_2"].items():
+        torch.testing.assert_close(theta, by_hand[key])
+        assert (theta - swapped[key]).abs().max() > 0.01 * theta.abs().max(), key
+    # ... and so does the flow of the same source.
+    flow = model(s, t)["flow"]
+    assert (flow - model(s, other)["flow"]).abs().max() > 1e-3 * flow.abs().max()
+
+
 @pytest.mark.parametrize("pair_scale", [False, True])
 def test_pair_scale_keeps_one_pair_from_taking_over_the_batch_norms(pair_scale):
     # Pair 0's effective weights of the first meta-learned layer scaled by 100: with the paper's
