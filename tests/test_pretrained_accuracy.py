@@ -1,0 +1,94 @@
+"""The shipped models still score what they scored: a checkpoint that regressed fails here.
+
+Each check runs the model on a few fixed pairs (seconds on a CPU) and compares with the value
+measured when the reference below was recorded; the tolerance allows for float differences
+between CPUs and BLAS builds, far below what a change of weights or of the pipeline gives.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from metareg.data import UNSEEN_LABELS, RigidPairs, synth_shape
+from metareg.engine.checkpoint import load_model
+from metareg.engine.evaluate import evaluate, model_predictor
+from metareg.refine import rotation_angle_deg
+
+ROOT = Path(__file__).resolve().parents[1]
+LONG = ROOT / "metareg" / "pretrained" / "long" / "synthshapes40"
+
+#: Ten unseen-category test shapes: shape 0 of categories 20, 22, ..., 38 of SynthShapes40's
+#: test split (data seed 0; ``synth_shape(label, [0, 1, label, 0])`` is what the generator
+#: writes), as the paper's pairs (RigidPairs, seed 0: angles in [0, 45] degrees) reduced to
+#: 512 points one-to-one.
+LABELS = tuple(range(20, 40, 2))
+#: Mean EPE on those pairs, measured with the shipped weights (the whole unseen test set of 500
+#: pairs gives F3D 1.0760, ours 0.9629: metareg/pretrained/long/synthshapes40/*.eval_unseen.json).
+EPE = {"f3d": 1.1261, "meta_v128": 1.0268}
+EPE_TOLERANCE = 0.01
+
+
+@pytest.fixture(scope="module")
+def unseen_pairs():
+    assert set(LABELS) <= set(UNSEEN_LABELS)
+    return RigidPairs([synth_shape(label, [0, 1, label, 0])[0] for label in LABELS], train=False, seed=0)
+
+
+@pytest.fixture(scope="module")
+def long_epe(unseen_pairs):
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small batches: threads cost more than they gain
+    try:
+        out = {}
+        for name in EPE:
+            model, _ = load_model(LONG / f"{name}.pt")
+            result = evaluate(
+                model_predictor(model),
+                unseen_pairs,
+                model.config,
+                batch_size=len(LABELS),
+                pairing="one_to_one",
+            )
+            assert result["num_samples"] == len(LABELS)
+            out[name] = result["epe"]
+        return out
+    finally:
+        torch.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("name", list(EPE))
+def test_long_shape_models_reproduce_their_epe_on_fixed_unseen_pairs(long_epe, name):
+    assert long_epe[name] == pytest.approx(EPE[name], abs=EPE_TOLERANCE)
+
+
+def test_long_ours_stays_ahead_of_f3d_on_those_pairs(long_epe):
+    # The paper's claim on unseen categories, by 0.10 on these pairs (0.11 over the whole set).
+    assert long_epe["meta_v128"] < long_epe["f3d"] - 0.05
+
+
+#: The README's example (its register section): rotation error 0.198 degrees, translation error
+#: 0.57 mm against the true motion; the bounds add 0.05 degrees and 0.2 mm.
+EXAMPLE_ROTATION_DEG, EXAMPLE_SHIFT_MM = 0.198 + 0.05, 0.57 + 0.2
+
+
+def test_tool_model_registers_the_readme_example(tmp_path):
+    from metareg.cli import main
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        # The README's command, with its outputs written here instead of into examples/.
+        argv = [
+            "register",
+            str(ROOT / "examples" / "toilet_mesh.stl"),
+            str(ROOT / "examples" / "toilet_scan.ply"),
+        ]
+        argv += ["--rigid", "--no-progress", "--out", str(tmp_path / "w.ply")]
+        assert main([*argv, "--transform", str(tmp_path / "T.txt")]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    T, truth = np.loadtxt(tmp_path / "T.txt"), np.loadtxt(ROOT / "examples" / "toilet_true_transform.txt")
+    assert rotation_angle_deg(T[:3, :3].T @ truth[:3, :3]) < EXAMPLE_ROTATION_DEG
+    assert np.linalg.norm(T[:3, 3] - truth[:3, 3]) < EXAMPLE_SHIFT_MM
