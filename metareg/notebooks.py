@@ -32,10 +32,15 @@ __all__ = [
     "tiny_parameters",
     "check_parameters",
     "load_or_reproduce",
+    "noisy_pairs",
+    "relative_output",
+    "noise_sweep",
     "notebooks",
     "kernel_environment",
     "prepare",
+    "build_book",
     "main",
+    "book_main",
 ]
 
 HEADLESS_ENV = {
@@ -62,6 +67,38 @@ def repo_path(path: str | os.PathLike) -> Path:
     return path if path.is_absolute() else repo_root() / path
 
 
+def _relative(path: str | os.PathLike) -> str:
+    """``path`` relative to the repository root when it lies inside it."""
+    try:
+        return str(Path(path).resolve().relative_to(repo_root()))
+    except ValueError:
+        return str(path)
+
+
+class _RelativeStream:
+    """A text stream that writes through to ``stream`` with the repository root cut from paths."""
+
+    def __init__(self, stream, root: str):
+        self._stream, self._root = stream, root
+
+    def write(self, text: str) -> int:
+        return self._stream.write(text.replace(self._root, ""))
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def relative_output() -> None:
+    """From now on, paths that the package prints (trained or reused runs, generated data) are
+    shown relative to the repository root, so that a chapter's output reads the same on every
+    machine. Called once at the top of a chapter; calling it again changes nothing."""
+    root = str(repo_root()) + os.sep
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        if not isinstance(stream, _RelativeStream):
+            setattr(sys, name, _RelativeStream(stream, root))
+
+
 def load_or_reproduce(
     table: str,
     reproduction: str = "quick",
@@ -79,10 +116,56 @@ def load_or_reproduce(
 
     path = repo_path(results) / reproduction / f"{table}.json"
     if path.is_file() and not recompute:
-        print(f"loading {path} (recompute=True evaluates again)")
+        print(f"loading {_relative(path)} (recompute=True evaluates again)")
         return json.loads(path.read_text())
     paths = {"data_root": repo_path(data_root), "runs": repo_path(runs), "results": repo_path(results)}
     return reproduce(table, reproduction, **paths, **kwargs)[table]
+
+
+def noisy_pairs(pairs, kind: str, strength: float, limit: int | None = None, seed: int = 0) -> list[dict]:
+    """The first ``limit`` clean pair items of ``pairs`` with one noise of the paper at another strength.
+
+    kind: 'gd' (``strength`` = the Gaussian's std; the paper: 0.05), 'di' (points kept around one
+    random point; the paper: 1536) or 'po' (outliers added to each cloud; the paper: 148). Each
+    pair's noise is drawn from a generator seeded by (seed, index), the same at every strength, so
+    a sweep compares the same pairs with more or less of the same noise.
+    """
+    import numpy as np
+    import torch
+
+    from .data import noise as noise_fns
+
+    apply = {
+        "gd": lambda pair, rng: noise_fns.position_drift(pair, rng, std=float(strength)),
+        "di": lambda pair, rng: noise_fns.data_incompleteness(pair, rng, keep=int(strength)),
+        "po": lambda pair, rng: noise_fns.outliers(pair, rng, count=int(strength)),
+    }.get(kind)
+    if apply is None:
+        raise ValueError(f"noise kind must be 'gd', 'di' or 'po', got {kind!r}.")
+    out = []
+    for i in range(len(pairs) if limit is None else min(limit, len(pairs))):
+        item = pairs[i]
+        pair = {k: v.numpy() for k, v in item.items() if k != "label"}
+        noisy = apply(pair, np.random.default_rng([seed, i]))
+        noisy = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in noisy.items()}
+        if "label" in item:
+            noisy["label"] = item["label"]
+        out.append(noisy)
+    return out
+
+
+def noise_sweep(
+    models: dict, pairs, config, kind: str, strengths, limit: int | None = None, device: str = "cpu"
+) -> dict[str, list[float]]:
+    """EPE of every model (name -> MetaRegistration) on :func:`noisy_pairs` at each strength."""
+    from .engine.evaluate import evaluate, model_predictor
+
+    epe = {name: [] for name in models}
+    for strength in strengths:
+        items = noisy_pairs(pairs, kind, strength, limit)
+        for name, model in models.items():
+            epe[name].append(evaluate(model_predictor(model), items, config, device=device)["epe"])
+    return epe
 
 
 # ------------------------------------------------------------------ parameters
@@ -176,6 +259,106 @@ def prepare(notebook: Path, out: Path, parameters: dict, execute: bool, timeout:
         progress_bar=False,
         execution_timeout=timeout,
     )
+
+
+def _title(nb: dict, fallback: str) -> str:
+    for cell in nb["cells"]:
+        if cell["cell_type"] == "markdown":
+            src = "".join(cell["source"]) if isinstance(cell["source"], list) else cell["source"]
+            for line in src.splitlines():
+                if line.startswith("# "):
+                    return line[2:].strip()
+    return fallback
+
+
+def build_book(
+    out: str | os.PathLike | None = None,
+    only: list[str] | None = None,
+    folder: str | os.PathLike | None = None,
+    timeout: int | None = None,
+    mathjax: str | None = None,
+) -> dict[str, float]:
+    """Execute every chapter at its default parameters and write it as a web page.
+
+    Each chapter runs headless through papermill (its outputs go to ``out/executed/``) and is
+    converted by nbconvert's ``lab`` template to ``out/<chapter>.html``, with its pictures embedded
+    in the page and its equations typeset by MathJax in the browser; ``out/index.html`` lists the
+    chapters. ``mathjax`` replaces nbconvert's MathJax address (a CDN) by another, e.g. a local
+    copy for reading offline. Returns the seconds each chapter took to execute.
+    """
+    import nbformat
+    from nbconvert import HTMLExporter
+
+    folder = Path(folder) if folder else repo_root() / "notebooks"
+    out = Path(out) if out else folder / "build" / "book"
+    (out / "executed").mkdir(parents=True, exist_ok=True)
+    exporter = HTMLExporter(template_name="lab", **({"mathjax_url": mathjax} if mathjax else {}))
+    seconds, pages = {}, []
+    chapters = notebooks(folder, only)
+    for k, nb_path in enumerate(chapters):
+        t0 = time.perf_counter()
+        executed = out / "executed" / nb_path.name
+        prepare(nb_path, executed, {}, execute=True, timeout=timeout)
+        seconds[nb_path.stem] = time.perf_counter() - t0
+        nb = nbformat.read(str(executed), as_version=4)
+        nb.metadata.pop("papermill", None)
+        for cell in nb.cells:
+            cell.metadata.pop("papermill", None)
+        title = _title(nb, nb_path.stem)
+        links = ['<a href="index.html">contents</a>']
+        if k > 0:
+            links.insert(0, f'<a href="{chapters[k - 1].stem}.html">previous</a>')
+        if k + 1 < len(chapters):
+            links.append(f'<a href="{chapters[k + 1].stem}.html">next</a>')
+        nav = " | ".join(links)
+        nb.cells = [nbformat.v4.new_markdown_cell(nav), *nb.cells, nbformat.v4.new_markdown_cell(nav)]
+        body, _ = exporter.from_notebook_node(nb, resources={"metadata": {"name": title}})
+        (out / f"{nb_path.stem}.html").write_text(body, encoding="utf-8")
+        pages.append((nb_path.stem, title))
+        print(
+            f"{nb_path.name:<34} {seconds[nb_path.stem]:7.1f} s -> {out / (nb_path.stem + '.html')}",
+            flush=True,
+        )
+    items = "\n".join(f'<li><a href="{stem}.html">{html_escape(title)}</a></li>' for stem, title in pages)
+    (out / "index.html").write_text(
+        "<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>metareg: the tutorial</title></head>\n"
+        "<body style='font-family: sans-serif; max-width: 50em; margin: 2em auto'>\n"
+        "<h1>metareg: the tutorial</h1>\n<p>The chapters of <i>3D Meta-Registration</i>, executed at "
+        "their default parameters.</p>\n<ol start='0'>\n" + items + "\n</ol>\n</body></html>\n",
+        encoding="utf-8",
+    )
+    return seconds
+
+
+def html_escape(text: str) -> str:
+    import html
+
+    return html.escape(text)
+
+
+def book_main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python notebooks/build_book.py",
+        description="Execute every chapter at its default parameters and write the book as HTML.",
+    )
+    parser.add_argument("only", nargs="*", help="chapter name prefixes (e.g. 00 05); default: all")
+    parser.add_argument("--out", default=None, help="output folder (default: notebooks/build/book)")
+    parser.add_argument("--timeout", type=int, default=None, help="per-cell timeout in seconds")
+    parser.add_argument(
+        "--mathjax", default=None, help="MathJax address for the pages (default: nbconvert's CDN)"
+    )
+    args = parser.parse_args(argv)
+    if not notebooks(None, args.only):
+        print(f"no chapters matching {args.only}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        seconds = build_book(args.out, args.only, timeout=args.timeout, mathjax=args.mathjax)
+    except Exception as err:  # papermill's error names the failing cell; the page is not written
+        print(f"error: {type(err).__name__}: {str(err).strip().splitlines()[-1][:300]}", file=sys.stderr)
+        return 1
+    print(f"{len(seconds)} chapters in {time.perf_counter() - t0:.0f} s")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -101,3 +101,77 @@ def test_notebook_runs_under_nbval(notebook):
     assert run.returncode == 0, (
         f"{notebook.name} failed under nbval:\n{run.stdout[-6000:]}\n{run.stderr[-2000:]}"
     )
+
+
+def _pair(n: int = 64, seed: int = 0) -> dict:
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    source = torch.rand(n, 3, generator=g) * 2 - 1
+    return {
+        "source": source,
+        "target": source + 0.1,
+        "flow": torch.full((n, 3), 0.1),
+        "mask": torch.ones(n, dtype=torch.bool),
+        "label": torch.tensor(3),
+    }
+
+
+def test_noisy_pairs_follow_the_strength():
+    from metareg.notebooks import noisy_pairs
+
+    pairs = [_pair(64, i) for i in range(3)]
+    clean = noisy_pairs(pairs, "gd", 0.0)
+    assert all(torch_equal(c["source"], p["source"]) for c, p in zip(clean, pairs))
+    drift = noisy_pairs(pairs, "gd", 0.5, limit=2)
+    assert len(drift) == 2 and 0.3 < float((drift[0]["source"] - pairs[0]["source"]).std()) < 0.7
+    assert [len(p["source"]) for p in noisy_pairs(pairs, "di", 40)] == [40, 40, 40]
+    po = noisy_pairs(pairs, "po", 10)
+    assert len(po[0]["source"]) == 74 and int((~po[0]["mask"]).sum()) == 10
+    assert int(po[0]["label"]) == 3
+    # the same generator per pair at every strength: more outliers extend the same draw
+    assert torch_equal(noisy_pairs(pairs, "gd", 0.2)[1]["source"], noisy_pairs(pairs, "gd", 0.2)[1]["source"])
+    with pytest.raises(ValueError, match="noise kind"):
+        noisy_pairs(pairs, "blur", 1.0)
+
+
+def torch_equal(a, b) -> bool:
+    import torch
+
+    return bool(torch.equal(a, b))
+
+
+def test_relative_output_cuts_the_repository_root(capsys, monkeypatch):
+    from metareg import notebooks as nbmod
+
+    monkeypatch.setattr(sys, "stdout", sys.stdout)
+    nbmod.relative_output()
+    nbmod.relative_output()  # a second call wraps nothing twice
+    print(f"reusing {ROOT / 'runs' / 'x' / 'checkpoint.pt'}")
+    assert capsys.readouterr().out == f"reusing {Path('runs') / 'x' / 'checkpoint.pt'}\n"
+
+
+@pytest.mark.notebooks
+def test_book_page_has_outputs_equations_and_pictures(tmp_path):
+    import nbformat
+
+    from metareg.notebooks import build_book
+
+    nb = nbformat.v4.new_notebook()
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nb.cells = [
+        nbformat.v4.new_markdown_cell("# 0. A chapter\n\n$$\\theta = \\theta_1 + \\theta_2$$"),
+        nbformat.v4.new_code_cell("x = 1  # a knob", metadata={"tags": ["parameters"]}),
+        nbformat.v4.new_code_cell(
+            "import matplotlib\nmatplotlib.use('Agg')\n%matplotlib inline\nimport matplotlib.pyplot as plt\n"
+            "print('answer', 6 * 7)\nplt.plot([0, 1], [x, 2])"
+        ),
+    ]
+    (tmp_path / "src").mkdir()
+    nbformat.write(nb, str(tmp_path / "src" / "00_chapter.ipynb"))
+    seconds = build_book(tmp_path / "book", folder=tmp_path / "src", timeout=120)
+    assert list(seconds) == ["00_chapter"]
+    page = (tmp_path / "book" / "00_chapter.html").read_text()
+    assert "answer 42" in page and "data:image/png;base64" in page
+    assert "mathjax" in page.lower() and "\\theta_1" in page
+    assert '<a href="00_chapter.html">' in (tmp_path / "book" / "index.html").read_text()
