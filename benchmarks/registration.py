@@ -58,6 +58,8 @@ from metareg.refine import alignment_quality, rotation_angle_deg
 from metareg.register import DEFAULT_CHECKPOINT, default_inlier_threshold, register
 
 CONDITIONS = ("clean", "gd", "di", "po")
+#: The same pairs turned by uniformly random rotations of all of SO(3) instead of +-45 degrees.
+ANY_CONDITIONS = tuple(f"{c}-any" for c in CONDITIONS)
 # A found motion is "as good as the truth" when its robust cost is at most this times the true motion's.
 AS_GOOD = 1.05
 SCALE = 10.0
@@ -68,8 +70,12 @@ def make_pair(index: int, condition: str, num_points: int = 2048, seed: int = 0,
 
     ``split='test'``: the unseen categories 20-39 (what is reported); ``'train'``: categories
     0-19 with shapes of another seed, for choosing register's settings without the test pairs.
+    A condition ending in ``-any`` (``'clean-any'``, ...) is the same pair, shapes, samplings,
+    translation and noise, with the rotation drawn uniformly from all of SO(3) instead.
     """
     import trimesh
+
+    condition, any_rotation = condition.removesuffix("-any"), condition.endswith("-any")
 
     label = (20 if split == "test" else 0) + index % 20  # in turn
     item = index // 20  # the item-th test shape of that category
@@ -83,6 +89,8 @@ def make_pair(index: int, condition: str, num_points: int = 2048, seed: int = 0,
     tgt = (trimesh.sample.sample_surface(mesh, num_points, seed=g)[0] - c) / r * SCALE
     R = euler_to_matrix(*np.deg2rad(g.uniform(-45.0, 45.0, 3)))
     t = g.uniform(-0.5, 0.5, 3) * SCALE
+    if any_rotation:
+        R = uniform_rotation(np.random.default_rng([seed, 13, index]))
     tgt = tgt @ R.T + t
     if condition == "gd":
         src = src + g.normal(0, 0.05, src.shape)
@@ -92,6 +100,18 @@ def make_pair(index: int, condition: str, num_points: int = 2048, seed: int = 0,
     elif condition == "po":
         src, tgt = _outliers(src, g), _outliers(tgt, g)
     return src, tgt, R, t
+
+
+def uniform_rotation(g: np.random.Generator) -> np.ndarray:
+    """A rotation drawn uniformly from SO(3): a normalised Gaussian quaternion (w, x, y, z)."""
+    w, x, y, z = (q := g.normal(size=4)) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def real_meshes() -> dict:
@@ -452,13 +472,30 @@ def _open3d_pipeline(o3d):
     return run
 
 
-def benchmark(pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool = True, only=None) -> dict:
-    """Every method on the same pairs; ``only``: a list of method names to run (default: all)."""
+class ZeroFlow(torch.nn.Module):
+    """``model`` with its flow replaced by zeros: ``register`` without the network, all else the
+    same (its network starts stay where they are, every update is the identity)."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.config, self.inner = model.config, model
+
+    def forward(self, source, target, **_):
+        return {"flow": torch.zeros_like(source)}
+
+
+def benchmark(
+    pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool = True, only=None, split: str = "test"
+) -> dict:
+    """Every method on the same pairs; ``only``: a list of method names to run (default: all);
+    ``split='train'``: pairs of the training categories, for choosing settings (see make_pair)."""
     model, _ = load_model(checkpoint)
+    zero = ZeroFlow(model)
     methods = {
         "network": lambda s, t: _reg(register(s, t, model=model, rigid=True, refine="none", iterations=1)),
         "network + iterations": lambda s, t: _reg(register(s, t, model=model, rigid=True, refine="none")),
         "register": lambda s, t: _reg(register(s, t, model=model, rigid=True)),
+        "register without the network": lambda s, t: _reg(register(s, t, model=zero, rigid=True)),
         "ICP": _icp,
     }
     if open3d:
@@ -478,7 +515,7 @@ def benchmark(pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool 
     for cond in conditions:
         rows = {m: {"rot": [], "trans": [], "sec": [], "poor": [], "as_true": []} for m in methods}
         for i in range(pairs):
-            src, tgt, R, t = make_pair(i, cond)
+            src, tgt, R, t = make_pair(i, cond, split=split)
             cost = _robust_cost(src, tgt)
             true_cost = cost(R, t)
             for name, fn in methods.items():
@@ -530,6 +567,8 @@ def _summary(v: dict) -> dict:
         "under_1deg": float((rot < 1).mean()),
         "under_2deg": float((rot < 2).mean()),
         "under_5deg": float((rot < 5).mean()),
+        # a pose that fits the target as well as the true one (a symmetric shape's) counts as right
+        "under_2deg_or_as_good": float(((rot < 2) | as_true).mean()),
         "trans_median": float(np.median(trans)),
         "seconds_per_pair": float(sec.mean()),
         "rot_deg": [float(x) for x in rot],
@@ -537,21 +576,24 @@ def _summary(v: dict) -> dict:
 
 
 LABEL = {"clean": "clean", "gd": "G.D.", "di": "D.I.", "po": "P.O."}
+LABEL |= {f"{c}-any": f"{LABEL[c]}, any rotation" for c in CONDITIONS}
 
 
 def format_condition(cond: str, rows: dict) -> str:
     lines = [
         f"**{LABEL[cond]}**",
         "",
-        "| method | rot. median (deg) | mean | < 1 deg | < 2 deg | < 5 deg | trans. median | s / pair "
-        "| warned (of them >= 5 deg / all >= 5 deg) | >= 5 deg but as good as the truth |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| method | rot. median (deg) | mean | < 1 deg | < 2 deg | < 5 deg | < 2 deg or as good as the truth "
+        "| trans. median | s / pair | warned (of them >= 5 deg / all >= 5 deg) "
+        "| >= 5 deg but as good as the truth |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, s in rows.items():
         warned = "" if s["flagged_poor"] is None else f"{s['flagged_poor']} ({s['bad_flagged']} / {s['bad']})"
         lines.append(
             f"| {m} | {s['rot_median_deg']:.2f} | {s['rot_mean_deg']:.2f} | {100 * s['under_1deg']:.0f} % | "
-            f"{100 * s['under_2deg']:.0f} % | {100 * s['under_5deg']:.0f} % | {s['trans_median']:.3f} | "
+            f"{100 * s['under_2deg']:.0f} % | {100 * s['under_5deg']:.0f} % | "
+            f"{100 * s['under_2deg_or_as_good']:.0f} % | {s['trans_median']:.3f} | "
             f"{s['seconds_per_pair']:.3f} | {warned} | {s['bad_as_good_as_true']} of {s['bad']} |"
         )
     return "\n".join(lines) + "\n"
@@ -571,10 +613,16 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pairs", type=int, default=100, help="pairs per condition (default 100)")
     p.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
-    p.add_argument("--conditions", nargs="*", default=list(CONDITIONS), choices=CONDITIONS)
+    p.add_argument("--conditions", nargs="*", default=list(CONDITIONS), choices=CONDITIONS + ANY_CONDITIONS)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--no-open3d", action="store_true")
     p.add_argument("--methods", nargs="*", help="run only these methods (their names as in the tables)")
+    p.add_argument(
+        "--split",
+        choices=["test", "train"],
+        default="test",
+        help="test: unseen categories (what is reported); train: training categories, for choosing settings",
+    )
     p.add_argument(
         "--big",
         type=Path,
@@ -645,7 +693,9 @@ def main() -> None:
                 f"(checkpoint {a.checkpoint.name})\n\n" + format_real(real)
             )
         return
-    result = benchmark(a.pairs, a.checkpoint, a.conditions, open3d=not a.no_open3d, only=a.methods)
+    result = benchmark(
+        a.pairs, a.checkpoint, a.conditions, open3d=not a.no_open3d, only=a.methods, split=a.split
+    )
     if a.out:
         a.out.mkdir(parents=True, exist_ok=True)
         meta = {
@@ -659,6 +709,7 @@ def main() -> None:
         (a.out / "benchmark.md").write_text(
             f"`python benchmarks/registration.py --pairs {a.pairs} --conditions {' '.join(a.conditions)}"
             + (f" --methods {' '.join(repr(m) for m in a.methods)}" if a.methods else "")
+            + (" --split train" if a.split == "train" else "")
             + f" --out {a.out}` "
             f"(checkpoint {a.checkpoint.name}; {meta['machine']})\n\n" + text
         )

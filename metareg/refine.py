@@ -29,6 +29,8 @@ __all__ = [
     "principal_axes_starts",
     "rotation_angle_deg",
     "compose",
+    "rotation_grid",
+    "icp_batch",
 ]
 
 
@@ -217,6 +219,12 @@ class AlignmentQuality:
             lies on the target, 1 when none is within the threshold (the truncated quadratic
             that RANSAC-style methods score hypotheses by; unlike the inlier share it also
             prefers the tighter of two fits with the same inliers).
+        inlier_plane_rms: RMS distance of the inliers to the target's surface (the plane through
+            their nearest target point's 10 nearest neighbours), NaN unless asked for. Where two
+            surfaces lie on each other it is far below the threshold (on training shapes in the
+            true pose 0.08-0.35 of it, 2048 points a cloud); where they only cross (a wrong pose)
+            near-uniform distances give about 0.45 of it (0.40-0.53 at 15 and 40 degrees off),
+            however small the overlap.
     """
 
     rms: float
@@ -225,15 +233,29 @@ class AlignmentQuality:
     threshold: float
     evaluated: int
     robust_cost: float
+    inlier_plane_rms: float = float("nan")
 
 
 def alignment_quality(
-    moved: np.ndarray, target: np.ndarray | None, threshold: float, target_tree: cKDTree | None = None
+    moved: np.ndarray,
+    target: np.ndarray | None,
+    threshold: float,
+    target_tree: cKDTree | None = None,
+    plane: bool = False,
 ) -> AlignmentQuality:
-    """Distances of a moved source (N, 3) to a target (M, 3): RMS, inlier share and inlier RMS."""
+    """Distances of a moved source (N, 3) to a target (M, 3): RMS, inlier share and inlier RMS
+    (with ``plane``, also the inliers' distance to the target's surface)."""
     tree = target_tree or cKDTree(target)
-    d, _ = tree.query(moved, k=1)
+    d, j = tree.query(moved, k=1)
     inl = d <= threshold
+    plane_rms = float("nan")
+    if plane and inl.sum() >= 3 and tree.n >= 3:
+        target = tree.data
+        _, nb = tree.query(target[j[inl]], k=min(10, tree.n))
+        local = target[nb] - target[nb].mean(axis=1, keepdims=True)  # (I, 10, 3)
+        normal = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))[1][:, :, 0]
+        off = np.einsum("ni,ni->n", moved[inl] - target[j[inl]], normal)
+        plane_rms = float(np.sqrt(np.mean(off**2)))
     return AlignmentQuality(
         rms=float(np.sqrt(np.mean(d**2))),
         inlier_fraction=float(inl.mean()),
@@ -241,6 +263,7 @@ def alignment_quality(
         threshold=float(threshold),
         evaluated=len(moved),
         robust_cost=float(np.mean(np.minimum(d / threshold, 1.0) ** 2)),
+        inlier_plane_rms=plane_rms,
     )
 
 
@@ -265,3 +288,109 @@ def principal_axes_starts(source: np.ndarray, target: np.ndarray) -> list[tuple[
             R = vt @ D @ vs.T
         out.append((R, ct - R @ cs))
     return out
+
+
+def rotation_grid(turned: bool = False) -> np.ndarray:
+    """(60, 3, 3) rotations spread evenly over all of SO(3): the icosahedron's rotation group,
+    the identity first.
+
+    Every rotation lies within 44.3 degrees of one of them (31 at the median, measured on
+    20,000 random rotations): within the reach of the network, trained on motions of up to 45
+    degrees per axis, and of a local polish from most of them. With ``turned``, the group turned
+    so that its rotations sit in the first group's deepest holes (used together: 120 rotations,
+    every rotation within 40 degrees, 25 at the median).
+    """
+    from scipy.spatial.transform import Rotation
+
+    group = Rotation.create_group("I").as_matrix()
+    first = int(np.argmax(np.trace(group, axis1=1, axis2=2)))
+    group = np.concatenate([group[first : first + 1], np.delete(group, first, axis=0)])
+    if turned:
+        hole = Rotation.from_rotvec([-0.42838441, -1.11705029, -2.90425147]).as_matrix()
+        group = group @ hole
+    return group
+
+
+def _quat_conj(q: np.ndarray) -> np.ndarray:
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products of (n, 4) quaternions (w, x, y, z)."""
+    aw, ax, ay, az = a.T
+    bw, bx, by, bz = b.T
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=1,
+    )
+
+
+def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1),
+        ],
+        axis=1,
+    )
+
+
+def _rodrigues(omega: np.ndarray) -> np.ndarray:
+    """(H, 3, 3) rotations of (H, 3) angle-axis vectors."""
+    theta = np.linalg.norm(omega, axis=1)
+    k = omega / np.maximum(theta, 1e-15)[:, None]
+    K = np.zeros((len(omega), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    K = K - K.transpose(0, 2, 1)
+    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+    return np.eye(3)[None] + s * K + (1 - c) * K @ K
+
+
+def icp_batch(
+    source: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    target_tree: cKDTree,
+    target_normals: np.ndarray,
+    iterations: int = 10,
+    trim: float = 2.5,
+    min_distance: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Point-to-plane ICP from H starts at once: the same rule as :func:`icp`, vectorised.
+
+    Every iteration queries the target's k-d tree once for all H moved copies of the source and
+    solves H 6 x 6 systems together, so a few dozen starts cost about as much as a few single
+    ones. A fixed number of iterations (no tolerance): it screens starts, it does not finish them.
+
+    Args:
+        source: (N, 3); R: (H, 3, 3) and t: (H, 3) the starts; target_tree: k-d tree of the
+            target (M, 3) points, target_normals (M, 3) their normals.
+    Returns:
+        R (H, 3, 3), t (H, 3) after the iterations.
+    """
+    R, t = np.array(R, dtype=np.float64), np.array(t, dtype=np.float64)
+    target = target_tree.data
+    H, N = len(R), len(source)
+    for _ in range(int(iterations)):
+        moved = np.einsum("hij,nj->hni", R, source) + t[:, None]  # (H, N, 3)
+        d, j = target_tree.query(moved.reshape(-1, 3), k=1)
+        d, j = d.reshape(H, N), j.reshape(H, N)
+        w = (d <= np.maximum(trim * np.median(d, axis=1, keepdims=True), min_distance)).astype(np.float64)
+        q, n = target[j], target_normals[j]  # (H, N, 3)
+        A = np.concatenate([np.cross(moved, n), n], axis=2)  # (H, N, 6)
+        b = -np.einsum("hni,hni->hn", moved - q, n)
+        Aw = A * w[..., None]
+        system = np.einsum("hni,hnj->hij", Aw, A) + 1e-9 * np.eye(6)[None]
+        x = np.linalg.solve(system, np.einsum("hni,hn->hi", Aw, b)[..., None])[..., 0]  # (H, 6)
+        dR = _rodrigues(x[:, :3])
+        R = dR @ R
+        t = np.einsum("hij,hj->hi", dR, t) + x[:, 3:]
+    return R, t

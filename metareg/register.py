@@ -57,9 +57,11 @@ from .refine import (
     compose,
     estimate_normals,
     icp,
+    icp_batch,
     principal_axes_starts,
     robust_kabsch,
     rotation_angle_deg,
+    rotation_grid,
 )
 
 __all__ = [
@@ -80,8 +82,15 @@ DEFAULT_CHECKPOINT = _PRETRAINED / "tool_synthshapes.pt"
 #: of the `long` reproduction (Table 2, seed 0).
 PAPER_CHECKPOINT = _PRETRAINED / "long" / "synthshapes40" / "meta_v128.pt"
 
-#: Below this inlier share an alignment is reported as poor (a warning, never silence).
+#: Below this inlier share an alignment is reported as poor (a warning, never silence) ...
 POOR_INLIER_FRACTION = 0.5
+#: ... unless it is a partial overlap that fits: at least PARTIAL_INLIER_FRACTION inliers whose
+#: distance to the target's surface (``AlignmentQuality.inlier_plane_rms``) is at most
+#: PLANE_RMS_SHARE of the inlier threshold. Two views of an object from different sides share
+#: only part of their surface; there the surfaces lie on each other, where a wrong pose only
+#: crosses them (chosen on training-category pairs cut into half-space views 60 degrees apart:
+#: 0.08-0.35 in the true pose, 0.40-0.53 at 15 and 40 degrees off).
+PARTIAL_INLIER_FRACTION, PLANE_RMS_SHARE = 0.2, 0.35
 #: The default inlier distance as a share of the source's robust radius.
 INLIER_SHARE = 0.05
 # Polish starts whose robust costs are within 10 % of the lowest fit equally well (see _choose; the
@@ -97,9 +106,11 @@ SELECT_POINTS, POLISH_POINTS = 1000, 5000
 #: 1e-3 / 1e-4 gave the same shares under 2 and 5 degrees as 1e-6 / 1e-6 with a quarter fewer
 #: ICP iterations; most starts stop at the 20-iteration cap either way.
 SELECT_ITERATIONS, SELECT_TOLERANCE, POLISH_TOLERANCE = 20, 1e-3, 1e-4
-#: The polish keeps the best of its first starts (network, centroids, identity); the four
-#: principal-axes starts after them only detect other poses that fit as well.
-CHOICE_STARTS = 3
+#: Rotation hypotheses (the 60 of :func:`metareg.refine.rotation_grid` and four principal-axes
+#: alignments) are screened by SCREEN_ITERATIONS of batched ICP on SCREEN_POINTS source points;
+#: the SCREEN_KEEP best distinct ones join the polish's starts, and the network is iterated from
+#: the first NETWORK_STARTS of them too.
+SCREEN_POINTS, SCREEN_ITERATIONS, SCREEN_KEEP, NETWORK_STARTS = 128, 8, 3, 0
 
 #: Model-space radius of the source (kept for older callers' arithmetic).
 MODEL_RADIUS = FRAME_RADIUS
@@ -161,8 +172,15 @@ class RegistrationResult:
 
     @property
     def poor(self) -> bool:
-        """Whether fewer than :data:`POOR_INLIER_FRACTION` of the source points landed on the target."""
-        return self.quality.inlier_fraction < POOR_INLIER_FRACTION
+        """Whether fewer than :data:`POOR_INLIER_FRACTION` of the source points landed on the
+        target, and the inliers are not a partial overlap that fits (see
+        :data:`PARTIAL_INLIER_FRACTION`)."""
+        q = self.quality
+        partial_fit = (
+            q.inlier_fraction >= PARTIAL_INLIER_FRACTION
+            and q.inlier_plane_rms <= PLANE_RMS_SHARE * q.threshold
+        )
+        return q.inlier_fraction < POOR_INLIER_FRACTION and not partial_fit
 
 
 # --------------------------------------------------------------------------------------------------
@@ -202,7 +220,8 @@ def _features(x, n: int, channels: int, name: str) -> np.ndarray:
 
 
 class _Predictor:
-    """The model on one sampled pair in model space: (k, 3) source, (k, 3) target -> (k, 3) flow."""
+    """The model on sampled pairs in model space: (B, k, 3) sources, (B, k, 3) targets -> (B, k, 3)
+    flows, all B in one batch (``feats`` hold one pair's (1, k, C) features, repeated B times)."""
 
     def __init__(self, model, feats: dict):
         self.model, self.feats = model, feats
@@ -210,9 +229,10 @@ class _Predictor:
 
     @torch.no_grad()
     def __call__(self, src: np.ndarray, tgt: np.ndarray) -> np.ndarray:
-        s = torch.from_numpy(src.astype(np.float32)).to(self.device)[None]
-        t = torch.from_numpy(tgt.astype(np.float32)).to(self.device)[None]
-        return self.model(s, t, **self.feats)["flow"][0].double().cpu().numpy()
+        s = torch.from_numpy(src.astype(np.float32)).to(self.device)
+        t = torch.from_numpy(tgt.astype(np.float32)).to(self.device)
+        feats = {name: f.expand(len(s), -1, -1) for name, f in self.feats.items()}
+        return self.model(s, t, **feats)["flow"].double().cpu().numpy()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -351,7 +371,11 @@ def register(
     # subsampling it adds little to the distances, and a k-d tree built in well under a second.
     tgt_eval = _subset(target, 10 * max_points, measured)
     quality = alignment_quality(
-        _subset(warped, max_points, measured), None, threshold_n / scale, target_tree=cKDTree(tgt_eval)
+        _subset(warped, max_points, measured),
+        None,
+        threshold_n / scale,
+        target_tree=cKDTree(tgt_eval),
+        plane=True,
     )
     if rigid:
         R, t_n = fields.pop("R"), fields.pop("t")
@@ -378,16 +402,17 @@ def register(
     if result.poor:
         warnings.warn(
             f"the alignment looks poor: only {100 * quality.inlier_fraction:.1f} % of the source points lie "
-            f"within {quality.threshold:.4g} of the target (RMS distance {quality.rms:.4g}); the clouds "
-            f"may overlap too little, or the motion is outside what the model was trained for.",
+            f"within {quality.threshold:.4g} of the target (RMS distance {quality.rms:.4g}), and they do not "
+            f"lie on its surface as a partial overlap would; the clouds may overlap too little or show "
+            f"different objects, or no rotation hypothesis came near the true pose.",
             stacklevel=2,
         )
-    if result.alternatives:
+    if result.alternatives and not result.poor:
         warnings.warn(
             f"the pose is ambiguous: {result.alternatives} other pose(s) more than {DISTINCT_DEG:g} degrees "
-            f"away fit the target as well or better (the shape may be symmetric); of the fits from the "
-            f"network, centroid and identity starts, the one nearest to the network's estimate is kept "
-            f"(result.candidates lists them all).",
+            f"away fit the target as well or better (the shape may be symmetric); of the poses that fit "
+            f"equally well, the one nearest to the network's estimate is kept (result.candidates lists "
+            f"them all).",
             stacklevel=2,
         )
     return result
@@ -464,6 +489,70 @@ def _alternatives(candidates: list[dict], chosen: dict, margin: float = TIE_MARG
     )
 
 
+def _iterate(predict, s, tg, starts, iterations, tolerance_deg):
+    """The network's iterations from several starts at once, one batch per application.
+
+    Args:
+        s, tg: (k, 3) sampled source and target (model space); starts: list of (R, t).
+    Returns:
+        per start: (R, t, applications used, converged, history of update angles).
+    """
+    R = np.stack([r for r, _ in starts])  # (B, 3, 3)
+    t = np.stack([v for _, v in starts])  # (B, 3)
+    B = len(starts)
+    used, converged, history = np.zeros(B, int), np.zeros(B, bool), [[] for _ in range(B)]
+    active = np.ones(B, bool)
+    for _ in range(iterations):
+        idx = np.flatnonzero(active)
+        if len(idx) == 0:
+            break
+        moved = np.einsum("bij,nj->bni", R[idx], s) + t[idx, None]  # (b, k, 3)
+        # The model's frame: each source as it now lies, centred (its size is unchanged by a motion).
+        c = moved.mean(axis=1, keepdims=True)
+        flow = predict(moved - c, tg[None] - c)
+        for row, b in enumerate(idx):
+            if not np.isfinite(flow[row]).all():
+                active[b] = False  # keep the last estimate; the polish and the quality report judge it
+                continue
+            used[b] += 1
+            dR, dt, _ = robust_kabsch(moved[row], moved[row] + flow[row])
+            R[b], t[b] = compose(dR, dt, R[b], t[b])
+            angle = rotation_angle_deg(dR)
+            history[b].append(angle)
+            if angle < tolerance_deg and np.linalg.norm(dt) < np.radians(tolerance_deg) * FRAME_RADIUS:
+                converged[b], active[b] = True, False
+    return [(R[b], t[b], int(used[b]), bool(converged[b]), history[b]) for b in range(B)]
+
+
+def _screen(src_s, centres, axes, tree, normals, threshold_n, keep):
+    """Rotation hypotheses over all of SO(3), screened by a short batched ICP.
+
+    Each of the :func:`metareg.refine.rotation_grid` rotations starts with the centroids
+    ``centres`` = (source's, target's) on each other, and so do the alignments of principal axes
+    ``axes`` (list of (R, t)); all are polished together for
+    ``SCREEN_ITERATIONS`` on the few points ``src_s`` (S, 3) and ranked by the robust cost there.
+    Returns the ``keep`` best whose rotations are more than ``DISTINCT_DEG`` apart, as dicts of
+    'start' (name), 'R0' / 't0' (the hypothesis) and 'R' / 't' (after the screen), best first.
+    """
+    grid = rotation_grid()
+    names = ["rotation 1 (identity)"] + [f"rotation {i + 1}" for i in range(1, len(grid))]
+    R0 = np.concatenate([grid, np.stack([r for r, _ in axes])])
+    names += [f"principal axes {i + 1}" for i in range(len(axes))]
+    cs, ct = centres
+    t0 = ct - R0[: len(grid)] @ cs
+    t0 = np.concatenate([t0, np.stack([v for _, v in axes])])
+    R, t = icp_batch(src_s, R0, t0, tree, normals, iterations=SCREEN_ITERATIONS, min_distance=threshold_n)
+    d, _ = tree.query((np.einsum("hij,nj->hni", R, src_s) + t[:, None]).reshape(-1, 3), k=1)
+    cost = np.mean(np.minimum(d.reshape(len(R), -1) / threshold_n, 1.0) ** 2, axis=1)
+    kept: list[dict] = []
+    for h in np.argsort(cost, kind="stable"):
+        if all(rotation_angle_deg(R[h].T @ k["R"]) > DISTINCT_DEG for k in kept):
+            kept.append({"start": names[h], "R0": R0[h], "t0": t0[h], "R": R[h], "t": t[h]})
+        if len(kept) == keep:
+            break
+    return kept
+
+
 def _rigid_mode(
     predict,
     src_n,
@@ -490,25 +579,33 @@ def _rigid_mode(
             "source_features": torch.from_numpy(source_features[si]).to(dev)[None],
             "target_features": torch.from_numpy(target_features[ti]).to(dev)[None],
         }
-    # Start with the centroids on each other: users' clouds can lie in frames far apart, while the
-    # model was trained on motions of up to about half the object's size.
-    R, t = np.eye(3), tgt_n.mean(axis=0) - src_n.mean(axis=0)
-    centroids = (R, t)
-    history, converged, used = [], False, 0
-    for used in range(1, iterations + 1):  # noqa: B007 (the count is reported)
-        moved = s @ R.T + t
-        # The model's frame: the source as it now lies, centred (its size is unchanged by a motion).
-        c = moved.mean(axis=0)
-        flow = predict(moved - c, tg - c)
-        if not np.isfinite(flow).all():
-            break  # keep the last estimate; the polish and the quality report judge it
-        dR, dt, _ = robust_kabsch(moved, moved + flow)
-        R, t = compose(dR, dt, R, t)
-        angle = rotation_angle_deg(dR)
-        history.append(angle)
-        if angle < tolerance_deg and np.linalg.norm(dt) < np.radians(tolerance_deg) * FRAME_RADIUS:
-            converged = True
-            break
+    # The network's first start: the centroids on each other (users' clouds can lie in frames far
+    # apart, while the model was trained on motions of up to about half the object's size).
+    centroids = (np.eye(3), tgt_n.mean(axis=0) - src_n.mean(axis=0))
+    starts = [centroids]
+    if refine == "icp":
+        polish_rng = np.random.default_rng(rng.integers(2**62))
+        src_w = _subset(src_n, min(max_points, POLISH_POINTS), polish_rng)
+        src_c = src_w[: min(len(src_w), SELECT_POINTS)]  # src_w is already in random order
+        tgt_w = _subset(tgt_n, max_points, polish_rng)
+        tree = cKDTree(tgt_w)
+        normals = estimate_normals(tgt_w, tree=tree)
+        polish = {"target_tree": tree, "target_normals": normals, "min_distance": threshold_n}
+        # Poses anywhere in SO(3): the best few rotation hypotheses after a short batched ICP, and
+        # the network started from the first NETWORK_STARTS of them (in the same batches as its
+        # start from the centroids), where its trained range of motions reaches the truth.
+        screened = _screen(
+            src_w[: min(len(src_w), SCREEN_POINTS)],
+            (src_n.mean(axis=0), tgt_n.mean(axis=0)),
+            principal_axes_starts(src_n, tgt_n),
+            tree,
+            normals,
+            threshold_n,
+            SCREEN_KEEP,
+        )
+        starts += [(h["R0"], h["t0"]) for h in screened[:NETWORK_STARTS]]
+    runs = _iterate(predict, s, tg, starts, iterations, tolerance_deg)
+    R, t, used, converged, history = runs[0]
     fields = {
         "iterations": used,
         "converged": converged,
@@ -519,20 +616,12 @@ def _rigid_mode(
         "start": "network",
     }
     if refine == "icp":
-        polish_rng = np.random.default_rng(rng.integers(2**62))
-        src_w = _subset(src_n, min(max_points, POLISH_POINTS), polish_rng)
-        src_c = src_w[: min(len(src_w), SELECT_POINTS)]  # src_w is already in random order
-        tgt_w = _subset(tgt_n, max_points, polish_rng)
-        tree = cKDTree(tgt_w)
-        normals = estimate_normals(tgt_w, tree=tree)
-        polish = {"target_tree": tree, "target_normals": normals, "min_distance": threshold_n}
         # Every start is polished on a few points; only the chosen one is then polished on all of them.
-        starts = [("network", (R, t)), ("centroids", centroids), ("identity", (np.eye(3), np.zeros(3)))]
-        starts += [
-            (f"principal axes {i + 1}", rt) for i, rt in enumerate(principal_axes_starts(src_n, tgt_n))
-        ]
+        choice = [("network", (R, t)), ("centroids", centroids), ("identity", (np.eye(3), np.zeros(3)))]
+        choice += [(h["start"], (h["R"], h["t"])) for h in screened]
+        choice += [(f"network from {h['start']}", run[:2]) for h, run in zip(screened, runs[1:])]
         candidates = []
-        for start, (R0, t0) in starts:
+        for start, (R0, t0) in choice:
             Rp, tp, its = icp(
                 src_c, tgt_w, R0, t0, max_iterations=SELECT_ITERATIONS, tolerance=SELECT_TOLERANCE, **polish
             )
@@ -547,10 +636,7 @@ def _rigid_mode(
                     "its": its,
                 }
             )
-        # The pose is chosen among the first three; the principal-axes fits only tell whether
-        # other poses fit as well (on 480 pairs of the training categories, choosing among all
-        # seven cost 8 points under crops and gained 2 under outliers: margin_study_120.md).
-        chosen = _choose(candidates[:CHOICE_STARTS], R)
+        chosen = _choose(candidates, R)
         alternatives = _alternatives(candidates, chosen)
         fields["start"], R, t, its = chosen["start"], chosen["R"], chosen["t"], chosen["its"]
         fields["candidates"] = [

@@ -497,4 +497,5 @@ def test_symmetric_shape_keeps_the_network_pose_and_warns():
     with pytest.warns(UserWarning, match=r"the pose is ambiguous: \d other pose"):
         r = register(s, target, model=RigidFlow(R, np.zeros(3)), rigid=True, iterations=1)
     assert rotation_angle_deg(r.R.T @ R) < 1.0 and r.alternatives >= 1
-    assert len(r.candidates) == 7 and {"start", "robust_cost", "R"} <= set(r.candidates[0])
+    assert len(r.candidates) == 3 + reg.SCREEN_KEEP + reg.NETWORK_STARTS
+    assert {"start", "robust_cost", "R"} <= set(r.candidates[0])
