@@ -152,8 +152,9 @@ def real_meshes() -> dict:
     return found
 
 
-def real_pair(mesh, index: int, num_points: int = 2048):
-    """(source, target, R, t) on a real mesh: independent samplings, the benchmark's pose range."""
+def real_pair(mesh, index: int, num_points: int = 2048, any_rotation: bool = False):
+    """(source, target, R, t) on a real mesh: independent samplings, the benchmark's pose range
+    (with ``any_rotation``, the same pair turned by a uniformly random rotation instead)."""
     import trimesh
 
     g = np.random.default_rng([21, index])
@@ -162,6 +163,8 @@ def real_pair(mesh, index: int, num_points: int = 2048):
     size = np.linalg.norm(src - src.mean(0), axis=1).max()
     R = euler_to_matrix(*np.deg2rad(g.uniform(-45.0, 45.0, 3)))
     t = g.uniform(-0.5, 0.5, 3) * size
+    if any_rotation:
+        R = uniform_rotation(np.random.default_rng([21, 13, index]))
     return src, tgt @ R.T + t, R, t
 
 
@@ -177,29 +180,42 @@ def _kept_candidate(r) -> int:
     return next(i for i, c in enumerate(r.candidates) if c["start"] == r.start)
 
 
-def real_benchmark(poses: int, checkpoint: Path) -> dict:
+def real_benchmark(poses: int, checkpoint: Path, any_rotation: bool = False) -> dict:
     model, _ = load_model(checkpoint)
+    zero = ZeroFlow(model)
+    try:
+        import open3d as o3d
+
+        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+        open3d_run = _open3d_pipeline(o3d)
+    except ImportError:
+        o3d = open3d_run = None
     out = {}
     for name, mesh in real_meshes().items():
         rows = []
         for i in range(poses):
-            src, tgt, R, t = real_pair(mesh, i)
+            src, tgt, R, t = real_pair(mesh, i, any_rotation=any_rotation)
             r = _quiet_register(src, tgt, model)
+            without = _quiet_register(src, tgt, zero)
             net = _quiet_register(src, tgt, model, refine="none")
             R_icp, _ = _icp(src, tgt)
             cost = _robust_cost(src, tgt)
-            rows.append(
-                {
-                    "angle_deg": rotation_angle_deg(R),
-                    "as_good_as_true": cost(r.R, r.t) <= AS_GOOD * cost(R, t),
-                    "register_deg": rotation_angle_deg(r.R.T @ R),
-                    "network_iterations_deg": rotation_angle_deg(net.R.T @ R),
-                    "icp_deg": rotation_angle_deg(R_icp.T @ R),
-                    "start": r.start,
-                    "inliers": r.quality.inlier_fraction,
-                    "seconds": r.seconds,
-                }
-            )
+            row = {
+                "angle_deg": rotation_angle_deg(R),
+                "as_good_as_true": cost(r.R, r.t) <= AS_GOOD * cost(R, t),
+                "register_deg": rotation_angle_deg(r.R.T @ R),
+                "without_network_deg": rotation_angle_deg(without.R.T @ R),
+                "network_iterations_deg": rotation_angle_deg(net.R.T @ R),
+                "icp_deg": rotation_angle_deg(R_icp.T @ R),
+                "start": r.start,
+                "inliers": r.quality.inlier_fraction,
+                "poor": r.poor,
+                "seconds": r.seconds,
+            }
+            if open3d_run is not None:
+                o3d.utility.random.seed(i)
+                row["open3d_deg"] = rotation_angle_deg(open3d_run(src, tgt)[0].T @ R)
+            rows.append(row)
         out[name] = rows
         worst = max(x["register_deg"] for x in rows)
         print(
@@ -213,21 +229,49 @@ def real_benchmark(poses: int, checkpoint: Path) -> dict:
 def format_real(result: dict) -> str:
     lines = [
         "| mesh | poses | register: worst (deg) | median | under 2 deg | of the rest, as good as the truth "
-        "| network + iterations: median | ICP: median | ICP under 2 deg |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| of the rest, warned | without the network: under 2 deg | network + iterations: median "
+        "| ICP: median | ICP under 2 deg | Open3D under 2 deg |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, rows in result.items():
         reg = np.array([r["register_deg"] for r in rows])
         net = np.array([r["network_iterations_deg"] for r in rows])
         icp_ = np.array([r["icp_deg"] for r in rows])
         as_true = sum(r["as_good_as_true"] for r in rows if r["register_deg"] >= 2)
+        warned = sum(bool(r.get("poor")) for r in rows if r["register_deg"] >= 2)
+        without = [r["without_network_deg"] for r in rows if "without_network_deg" in r]
+        o3d_ = [r["open3d_deg"] for r in rows if "open3d_deg" in r]
         lines.append(
             f"| {name} | {len(rows)} | {reg.max():.2f} | {np.median(reg):.2f} | "
             f"{100 * (reg < 2).mean():.0f} % | {as_true} "
-            f"of {int((reg >= 2).sum())} | {np.median(net):.2f} | {np.median(icp_):.2f} | "
-            f"{100 * (icp_ < 2).mean():.0f} % |"
+            f"of {int((reg >= 2).sum())} | {warned} | {_share(without)} | {np.median(net):.2f} | "
+            f"{np.median(icp_):.2f} | {100 * (icp_ < 2).mean():.0f} % | {_share(o3d_)} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def picture(path: Path, checkpoint: Path, condition: str = "clean-any", among: int = 10) -> str:
+    """Draw ``register`` on the benchmark pair of ``condition`` with the largest rotation among
+    its first ``among`` pairs (chosen by the rotation alone, whatever the result); returns a
+    one-line summary, also the picture's title."""
+    from metareg.viz import render_registration
+
+    model, _ = load_model(checkpoint)
+    pairs = [make_pair(i, condition) for i in range(among)]
+    i = int(np.argmax([rotation_angle_deg(R) for *_, R, _ in pairs]))
+    src, tgt, R, t = pairs[i]
+    r = _quiet_register(src, tgt, model)
+    summary = (
+        f"{LABEL[condition]} pair {i}: turned by {rotation_angle_deg(R):.1f} deg; register's error "
+        f"{rotation_angle_deg(r.R.T @ R):.2f} deg, {100 * r.quality.inlier_fraction:.0f} % inliers"
+    )
+    render_registration(src, tgt, r.warped, path, title=summary)
+    return summary
+
+
+def _share(errors) -> str:
+    """'NN %' of errors under 2 degrees, or '' when there are none (a column not measured)."""
+    return f"{100 * (np.array(errors) < 2).mean():.0f} %" if len(errors) else ""
 
 
 def big_scan(folder: Path, checkpoint: Path, source_points: int = 1_000_000, target_points: int = 800_000):
@@ -653,10 +697,24 @@ def main() -> None:
         help="instead: the kept start against the best start known from the truth, on pairs of "
         "the training categories (start_study)",
     )
+    p.add_argument(
+        "--picture",
+        type=Path,
+        metavar="PNG",
+        help="instead: draw register on the any-rotation clean pair turned the most of the first 10",
+    )
+    p.add_argument(
+        "--any-rotation",
+        action="store_true",
+        help="with --real: the poses' rotations drawn uniformly from all of SO(3)",
+    )
     p.add_argument("--out", type=Path, help="folder for benchmark.md and benchmark.json")
     a = p.parse_args()
     if a.threads:
         torch.set_num_threads(a.threads)
+    if a.picture:
+        print(picture(a.picture, a.checkpoint))
+        return
     if a.big:
         big = big_scan(a.big, a.checkpoint)
         print(big.pop("printed"))
@@ -683,14 +741,17 @@ def main() -> None:
                 )
             return
     if a.real:
-        real = real_benchmark(a.real, a.checkpoint)
+        real = real_benchmark(a.real, a.checkpoint, any_rotation=a.any_rotation)
         print(format_real(real))
         if a.out:
             a.out.mkdir(parents=True, exist_ok=True)
-            (a.out / "real_meshes.json").write_text(json.dumps(real, indent=1))
-            (a.out / "real_meshes.md").write_text(
-                f"`python benchmarks/registration.py --real {a.real} --out {a.out}` "
-                f"(checkpoint {a.checkpoint.name})\n\n" + format_real(real)
+            stem = "real_meshes_any_rotation" if a.any_rotation else "real_meshes"
+            flag = " --any-rotation" if a.any_rotation else ""
+            (a.out / f"{stem}.json").write_text(json.dumps(real, indent=1))
+            (a.out / f"{stem}.md").write_text(
+                f"`python benchmarks/registration.py --real {a.real}{flag} --out {a.out}` "
+                f"(checkpoint {a.checkpoint.name}; {_cpu_name()}, {torch.get_num_threads()} threads)\n\n"
+                + format_real(real)
             )
         return
     result = benchmark(

@@ -17,20 +17,26 @@ What happens between the user's arrays and the model:
 4. Rigid mode (``rigid=True``), iterated: predict the flow of the source as it now lies, fit a
    rigid motion to it by robust Kabsch (points whose flow disagrees with the fit weigh less,
    :func:`metareg.refine.robust_kabsch`), move the source, and predict again, until the update
-   is below ``tolerance_deg`` (and a matching translation) or ``iterations`` are used. Then
-   (``refine='icp'``) a local point-to-plane ICP polish, started from that result, from the
-   centroids put on each other (where the network starts too) and from the identity; every
-   start is polished briefly on a subset. Of those whose robust cost
-   (:class:`metareg.refine.AlignmentQuality`) is within 10 % of the lowest, the one nearest to
-   the network's estimate is polished to the end (on a symmetric shape several poses fit
-   equally well, and the network knows which motions are likely); ``result.start`` says which
-   it was. Four more starts, the alignments of the clouds' principal axes, are polished too,
-   but only to tell whether other poses fit as well: a warning says so (choosing among them
-   cost accuracy under crops). No per-point flow of a million-point cloud is ever computed:
-   the motion is fitted on samples and applied to every point.
+   is below ``tolerance_deg`` (and a matching translation) or ``iterations`` are used; the network
+   starts with the centroids on each other. Then (``refine='icp'``) the pose is searched over all
+   of SO(3): 60 rotation hypotheses spread evenly over it (:func:`metareg.refine.rotation_grid`,
+   every rotation within 44 degrees of one) and the four alignments of the clouds' principal axes,
+   each with the centroids on each other, are screened together by a short batched point-to-plane
+   ICP on 128 points (:func:`metareg.refine.icp_batch`) and ranked by the robust cost
+   (:class:`metareg.refine.AlignmentQuality`); the best three distinct ones join the network's
+   result, the centroids and the identity as starts of the polish (``NETWORK_STARTS`` > 0 also
+   iterates the network from the best hypotheses, in the same batches as its own start). Every
+   start is polished briefly on a subset; of those whose robust cost is within 10 % of the
+   lowest, the one nearest to the network's estimate is polished to the end (on a symmetric
+   shape several poses fit equally well, and within its trained range the network knows which
+   motions are likely); ``result.start`` says which it was, and a warning says when other poses
+   fit as well. No per-point flow of a million-point cloud is ever computed: the motion is
+   fitted on samples and applied to every point.
 5. Quality, always: RMS distance of the moved source to the target, the share of source points
-   within ``inlier_threshold`` of it (default: 5 % of the source's robust radius) and the RMS of
-   those; a warning when fewer than half the points are inliers. Huge clouds are measured on a
+   within ``inlier_threshold`` of it (default: 5 % of the source's robust radius), the RMS of
+   those and their distance to the target's surface; a warning when fewer than half the points
+   are inliers, unless at least a fifth are and they lie on the target's surface (a partial
+   overlap that fits, as two scans from different sides are). Huge clouds are measured on a
    seeded subset of ``max_points`` points (the count is reported).
 
 Results are float64 in the user's units. The command line (``python -m metareg register``) is in
@@ -134,9 +140,9 @@ class RegistrationResult:
         iterations: rigid mode, network applications used; converged: whether the last update was
             below the tolerance.
         network_R, network_t: rigid mode, the motion after the network iterations alone.
-        refine: 'icp' or 'none'; start: which start the kept polish came from ('network' or
-            'centroids', 'identity' or 'principal axes k'); icp_iterations: ICP iterations of the
-            kept polish.
+        refine: 'icp' or 'none'; start: which start the kept polish came from ('network',
+            'centroids', 'identity', a screened hypothesis 'rotation k' / 'principal axes k', or
+            'network from ...' one of them); icp_iterations: ICP iterations of the kept polish.
         candidates: rigid mode with the polish, every start after its brief polish: dicts of
             'start', 'robust_cost' (:attr:`metareg.refine.AlignmentQuality.robust_cost` on the
             subset), 'inlier_fraction', 'R' (3, 3) and 'icp_iterations' (of that brief polish).

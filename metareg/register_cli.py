@@ -51,13 +51,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--rigid",
         action="store_true",
-        help="fit a rigid motion: iterate the network with a robust Kabsch fit, then polish (--refine)",
+        help="fit a rigid motion, in any pose: iterate the network with a robust Kabsch fit, then polish "
+        "from its result and from rotation hypotheses over all of SO(3) (--refine)",
     )
     p.add_argument(
         "--refine",
         choices=["icp", "none"],
         default="icp",
-        help="rigid mode: local point-to-plane ICP polish after the network (default icp)",
+        help="rigid mode: icp (default) searches rotation hypotheses and polishes by point-to-plane ICP; "
+        "none keeps the network's result (only for poses within its trained range, 45 degrees per axis)",
     )
     p.add_argument("--iterations", type=int, default=8, help="rigid mode: network applications at most (8)")
     p.add_argument(
@@ -182,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
     q = result.quality
     print(
         f"quality: RMS distance to the target {q.rms:.6g}; inliers {100 * q.inlier_fraction:.1f} % "
-        f"(within {q.threshold:.4g}), their RMS {q.inlier_rms:.6g}; measured on {q.evaluated} source points; "
+        f"(within {q.threshold:.4g}), their RMS {q.inlier_rms:.6g} (to the target's surface "
+        f"{q.inlier_plane_rms:.4g}); measured on {q.evaluated} source points; "
         f"{result.seconds:.2f} s"
     )
     for w in caught:

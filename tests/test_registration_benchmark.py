@@ -34,6 +34,16 @@ def test_pairs_are_seeded_posed_and_sampled_independently():
     assert len(registration.make_pair(3, "po")[0]) == 2048 + 148
 
 
+def test_any_rotation_pairs_are_the_same_pairs_turned_anywhere():
+    s, t, R, tr = registration.make_pair(3, "di")
+    s2, t2, R2, tr2 = registration.make_pair(3, "di-any")
+    np.testing.assert_array_equal(s, s2)  # the same shape, samplings, crop and translation ...
+    np.testing.assert_allclose(t2, (t - tr) @ R @ R2.T + tr, atol=1e-9)  # ... another rotation
+    assert np.allclose(R2.T @ R2, np.eye(3)) and np.linalg.det(R2) > 0
+    angles = [rotation_angle_deg(registration.make_pair(i, "clean-any")[2]) for i in range(12)]
+    assert max(angles) > 100  # uniform over SO(3): most rotations are large (median about 126)
+
+
 def test_iterations_study_reports_each_setting_and_restores_the_polish(tiny_model):
     kept = reg.SELECT_TOLERANCE, reg.POLISH_TOLERANCE
     text = registration.iterations_study(
