@@ -451,6 +451,47 @@ def iterations_study(
     return "\n".join(lines) + "\n"
 
 
+def network_study(pairs: int, checkpoint: Path, conditions, starts=(0, 3)) -> str:
+    """What the network adds to the search over SO(3), on pairs of the *training* categories:
+    ``register`` with the network also iterated from the best ``n`` screened hypotheses
+    (:data:`metareg.register.NETWORK_STARTS` = n, one batch per application) for each n in
+    ``starts``, and the same pipeline without the network (its flow zeroed). Shares under 2 and
+    5 degrees, under 2 or as good as the truth, and seconds per pair (relative only when the
+    machine is shared)."""
+    import metareg.register as module
+
+    model, _ = load_model(checkpoint)
+    lines = [
+        "| condition | pipeline | < 2 deg | < 5 deg | < 2 deg or as good as the truth | s / pair |",
+        "|---|---|---|---|---|---|",
+    ]
+    kept = module.NETWORK_STARTS
+    variants = [(f"network also from the best {n} hypotheses", model, n) for n in starts]
+    variants.append(("without the network", ZeroFlow(model), 0))
+    try:
+        for cond in conditions:
+            made = [make_pair(i, cond, split="train") for i in range(pairs)]
+            for name, m, n in variants:
+                module.NETWORK_STARTS = n
+                errors, right, seconds = [], [], []
+                for src, tgt, R, t in made:
+                    start = time.perf_counter()
+                    r = _quiet_register(src, tgt, m)
+                    seconds.append(time.perf_counter() - start)
+                    cost = _robust_cost(src, tgt)
+                    errors.append(rotation_angle_deg(r.R.T @ R))
+                    right.append(errors[-1] < 2 or cost(r.R, r.t) <= AS_GOOD * cost(R, t))
+                e = np.array(errors)
+                lines.append(
+                    f"| {LABEL[cond]} | {name} | {100 * (e < 2).mean():.0f} % | "
+                    f"{100 * (e < 5).mean():.0f} % | {100 * np.mean(right):.0f} % | {np.mean(seconds):.3f} |"
+                )
+                print(lines[-1], flush=True)
+    finally:
+        module.NETWORK_STARTS = kept
+    return "\n".join(lines) + "\n"
+
+
 def _robust_cost(src: np.ndarray, tgt: np.ndarray):
     """(R, t) -> the truncated-quadratic cost of src moved by it against tgt, at register's
     default inlier threshold (one k-d tree per pair, shared by every motion scored)."""
@@ -692,6 +733,12 @@ def main() -> None:
         "categories (iterations_study)",
     )
     p.add_argument(
+        "--network-study",
+        action="store_true",
+        help="instead: register with the network iterated from 0 or 3 screened hypotheses and without "
+        "the network, on pairs of the training categories (network_study)",
+    )
+    p.add_argument(
         "--start-study",
         action="store_true",
         help="instead: the kept start against the best start known from the truth, on pairs of "
@@ -727,6 +774,7 @@ def main() -> None:
         ("iterations_study", iterations_study),
         ("margin_study", margin_study),
         ("start_study", start_study),
+        ("network_study", network_study),
     )
     for name, study in studies:
         if getattr(a, name):

@@ -117,6 +117,8 @@ SELECT_ITERATIONS, SELECT_TOLERANCE, POLISH_TOLERANCE = 20, 1e-3, 1e-4
 #: the SCREEN_KEEP best distinct ones join the polish's starts, and the network is iterated from
 #: the first NETWORK_STARTS of them too.
 SCREEN_POINTS, SCREEN_ITERATIONS, SCREEN_KEEP, NETWORK_STARTS = 128, 8, 3, 0
+#: The screen's target: at most this many points of the polish's target (its normals come from all).
+SCREEN_TARGET_POINTS = 4096
 
 #: Model-space radius of the source (kept for older callers' arithmetic).
 MODEL_RADIUS = FRAME_RADIUS
@@ -600,12 +602,18 @@ def _rigid_mode(
         # Poses anywhere in SO(3): the best few rotation hypotheses after a short batched ICP, and
         # the network started from the first NETWORK_STARTS of them (in the same batches as its
         # start from the centroids), where its trained range of motions reaches the truth.
+        # The screen compares rough poses: a target of a few thousand points is enough, and a
+        # small k-d tree answers its many queries faster (a large target is in random order).
+        screen_tree, screen_normals = tree, normals
+        if len(tgt_w) > SCREEN_TARGET_POINTS:
+            screen_tree = cKDTree(tgt_w[:SCREEN_TARGET_POINTS])
+            screen_normals = normals[:SCREEN_TARGET_POINTS]
         screened = _screen(
             src_w[: min(len(src_w), SCREEN_POINTS)],
             (src_n.mean(axis=0), tgt_n.mean(axis=0)),
             principal_axes_starts(src_n, tgt_n),
-            tree,
-            normals,
+            screen_tree,
+            screen_normals,
             threshold_n,
             SCREEN_KEEP,
         )
