@@ -127,23 +127,36 @@ def test_naive_baseline_has_the_same_gradients_with_padded_balls():
         torch.testing.assert_close(g, grads[1][name], rtol=1e-7, atol=1e-9, msg=name)
 
 
+#: Counts the minor page faults of 5 reuses of a freed 64 MB block, in a process of its own so
+#: that no earlier test's heap enters the count; prints "faults pages".
+_REFAULTS = """
+import resource, torch
+from metareg.engine.train import keep_freed_memory
+
+assert keep_freed_memory()
+pages = 64 * 2**20 // resource.getpagesize()
+for _ in range(2):
+    torch.ones(16 * 2**20)  # first touches: the heap grows to hold it
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(5):
+    torch.ones(16 * 2**20)  # 64 MB, written, freed
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, pages)
+"""
+
+
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's malloc only")
 def test_keep_freed_memory_stops_refaulting_large_blocks():
     # A freed 64 MB block comes back without page faults: glibc would unmap and refault it, 5
-    # blocks' worth of faults for 5 reuses. At most one block's worth is allowed for the heap to
-    # grow past what earlier tests left fragmented.
-    import resource
+    # blocks' worth of faults for 5 reuses (81925 for 16384-page blocks). A fresh process keeps
+    # its block from the first reuse on or from the second (0 or 16384 faults, seen both ways):
+    # less than two blocks' worth is allowed.
+    import subprocess
+    import sys
 
-    from metareg.engine.train import keep_freed_memory
-
-    assert keep_freed_memory()
-    pages = 64 * 2**20 // resource.getpagesize()
-    for _ in range(2):
-        torch.ones(16 * 2**20)  # first touches: the heap grows to hold it
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(5):
-        torch.ones(16 * 2**20)  # 64 MB, written, freed
-    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    out = subprocess.run(
+        [sys.executable, "-c", _REFAULTS], check=True, capture_output=True, text=True, timeout=120
+    ).stdout
+    faults, pages = map(int, out.split())
     assert faults < 2 * pages, f"{faults} page faults for 5 reuses of a {pages}-page block"
 
 

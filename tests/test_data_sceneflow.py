@@ -319,23 +319,54 @@ def test_a_set_of_another_seed_never_stands_in_for_the_commands_set(tmp_path, mo
 
 def test_two_processes_generate_an_embedded_set_once(tmp_path):
     """Two trainings started side by side on a fresh machine: one generates, the other waits
-    for it and then uses its files (without the lock both wrote the same files at once)."""
+    for it and then uses its files (without the lock both wrote the same files at once).
+
+    Both processes must be at the lock before either may generate: each says so on a pipe as it
+    gets there, and generation waits for the word the test sends once both have."""
+    import select
     import subprocess
     import sys
 
+    arrived_r, arrived_w = os.pipe()
+    go_r, go_w = os.pipe()
     code = (
-        "import metareg.data as d, metareg.data.named as n, time\n"
-        "real = d.generate_kittilike\n"
-        "def slow(folder, n_train, n_test):\n"
-        "    time.sleep(1.0)\n"
+        "import contextlib, os, metareg.data as d, metareg.data.named as n\n"
+        "real_lock, real = n._generation_lock, d.generate_kittilike\n"
+        "@contextlib.contextmanager\n"
+        "def lock(folder):\n"
+        f"    os.write({arrived_w}, b'x')\n"
+        "    with real_lock(folder):\n"
+        "        yield\n"
+        "def gated(folder, n_train, n_test):\n"
+        f"    os.read({go_r}, 1)\n"
         "    return real(folder, n_train=n_train, n_test=n_test, beams=16, workers=1)\n"
-        "d.generate_kittilike = slow\n"
+        "n._generation_lock, d.generate_kittilike = lock, gated\n"
         f"n.ensure_embedded('kittilike', {str(tmp_path)!r}, sizes=(0, 1))\n"
     )
     procs = [
-        subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True) for _ in range(2)
+        subprocess.Popen(
+            [sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, pass_fds=(arrived_w, go_r)
+        )
+        for _ in range(2)
     ]
-    outputs = [p.communicate(timeout=120)[0] for p in procs]
+    os.close(arrived_w)
+    os.close(go_r)
+    try:
+        arrived = b""
+        while len(arrived) < 2:
+            readable, _, _ = select.select([arrived_r], [], [], 120)
+            assert readable, f"only {len(arrived)} of the 2 processes reached the lock"
+            chunk = os.read(arrived_r, 2)
+            assert chunk, "a process ended before it reached the lock"
+            arrived += chunk
+        os.write(go_w, b"xx")  # enough for two generations, should the lock let both in
+        outputs = [p.communicate(timeout=120)[0] for p in procs]
+    finally:
+        os.close(arrived_r)
+        os.close(go_w)
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
     assert all(p.returncode == 0 for p in procs)
     assert sum("generating the embedded kittilike" in out for out in outputs) == 1
     assert len(list((tmp_path / "kittilike_0x1").rglob("*.npz"))) == 1

@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -153,38 +152,75 @@ def _train_cmd(root, out, steps):
     ]
 
 
+#: Run in the process that is killed: the command line's training, whose checkpoint write at
+#: KILL_STEP stops halfway through the file, says so on the pipe READY and waits to be killed.
+_KILLED_MID_WRITE = """
+import os, sys, threading, torch
+import metareg.engine.checkpoint as checkpoint
+from metareg.cli import main
+
+save = torch.save
+
+def save_or_stop_halfway(state, f, *args, **kwargs):
+    if state.get("step") != KILL_STEP:
+        return save(state, f, *args, **kwargs)
+    import io
+    whole = io.BytesIO()
+    save(state, whole, *args, **kwargs)
+    f.write(whole.getvalue()[: len(whole.getvalue()) // 2])
+    f.flush()
+    os.write(READY, b"half written")
+    threading.Event().wait()  # until the kill
+
+checkpoint.torch.save = save_or_stop_halfway
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 def test_killed_training_process_resumes_to_the_same_parameters(tmp_path):
+    import select
+
     from metareg.data import generate_synthshapes40
 
     root = tmp_path / "data"
     generate_synthshapes40(root / "synthshapes40", n_train=2, n_test=1, workers=1)
     (root / "synthshapes40" / ".complete").write_text("2 1\n")
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    steps = 40
+    steps, kill_step = 8, 4
     run = tmp_path / "killed"
+    ready_r, ready_w = os.pipe()
+    code = f"KILL_STEP, READY = {kill_step}, {ready_w}\n" + _KILLED_MID_WRITE
+    train_args = _train_cmd(root, run, steps)[3:]  # after 'python -m metareg'
     proc = subprocess.Popen(
-        _train_cmd(root, run, steps), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        [sys.executable, "-c", code, *train_args],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        pass_fds=(ready_w,),
     )
+    os.close(ready_w)
+    try:
+        # Wait for the child's word (or its end), not for a time.
+        readable, _, _ = select.select([ready_r], [], [], 300)
+        said = os.read(ready_r, 64) if readable else b""
+        assert said == b"half written", f"training did not reach step {kill_step}: {proc.poll()}"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+    finally:
+        os.close(ready_r)
+        if proc.poll() is None:
+            proc.kill()
+    # Killed with the step-4 checkpoint half written: the step-3 one is intact beside the torn
+    # temporary file, and --resume goes on from it.
     ckpt = run / "checkpoint.pt"
-    deadline = time.time() + 240
-    while time.time() < deadline and proc.poll() is None:
-        if ckpt.exists():
-            try:
-                if load_checkpoint(ckpt)["step"] >= 3:
-                    break
-            except ValueError:
-                pass  # caught between writes is impossible: every read must succeed
-        time.sleep(0.05)
-    assert proc.poll() is None, "training ended before it could be killed"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    killed_at = load_checkpoint(ckpt)["step"]  # loadable after a kill at any moment
-    assert 3 <= killed_at < steps
+    assert load_checkpoint(ckpt)["step"] == kill_step - 1
+    assert [p.name.endswith(".tmp") for p in run.glob(".checkpoint.pt.*")] == [True]
     subprocess.run([*_train_cmd(root, run, steps), "--resume"], env=env, check=True, capture_output=True)
     straight = tmp_path / "straight"
     subprocess.run(_train_cmd(root, straight, steps), env=env, check=True, capture_output=True)
-    a, b = load_checkpoint(ckpt)["model"], load_checkpoint(straight / "checkpoint.pt")["model"]
-    assert all(torch.equal(a[k], b[k]) for k in a)
+    a, b = load_checkpoint(ckpt), load_checkpoint(straight / "checkpoint.pt")
+    assert a["step"] == b["step"] == steps
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
 
 
 # ------------------------------------------------------------------ load

@@ -3,7 +3,6 @@
 import dataclasses
 import math
 import os
-import socket
 import subprocess
 import sys
 import textwrap
@@ -197,12 +196,6 @@ def test_eval_loader_subsamples_with_a_seed_per_index():
     assert torch.equal(torch.cat(a), torch.cat(b))  # batch size changes nothing
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_distributed_training_on_two_gloo_processes_keeps_ranks_identical(tmp_path):
     script = tmp_path / "ddp.py"
     script.write_text(
@@ -221,13 +214,22 @@ def test_distributed_training_on_two_gloo_processes_keeps_ranks_identical(tmp_pa
             """
         )
     )
-    port = _free_port()
+    # The rendezvous store is this process's, on a port it binds itself and holds until both
+    # ranks are done (as torchrun's agent does): no port is picked here and bound by another.
+    store = torch.distributed.TCPStore("127.0.0.1", 0, is_master=True, wait_for_workers=False)
     procs = []
     for rank in range(2):
-        env = dict(os.environ, WORLD_SIZE="2", RANK=str(rank), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
-        env["OMP_NUM_THREADS"] = "1"
+        env = dict(os.environ, WORLD_SIZE="2", RANK=str(rank), MASTER_ADDR="127.0.0.1")
+        env.update(MASTER_PORT=str(store.port), TORCHELASTIC_USE_AGENT_STORE="True", OMP_NUM_THREADS="1")
         procs.append(subprocess.Popen([sys.executable, str(script)], env=env))
-    assert all(p.wait(timeout=300) == 0 for p in procs)
+    try:
+        assert all(p.wait(timeout=300) == 0 for p in procs)
+        assert store.num_keys() > 0  # the ranks met in this store
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+        del store
     r0, r1 = (torch.load(tmp_path / f"rank{r}.pt") for r in range(2))
     assert r0.keys() == r1.keys() and all(torch.equal(r0[k], r1[k]) for k in r0)
     single = Trainer(_config(3), RigidPairs(_clouds(), train=True), tmp_path / "single", progress=False)
