@@ -684,6 +684,33 @@ def format_condition(cond: str, rows: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def summary_table(folders) -> str:
+    """One table of the benchmark.json files in ``folders``: a row per method, a column per
+    condition; each cell the share under 2 degrees, under 5 in brackets, and after a slash the
+    share under 2 degrees or as good as the truth; then the seconds per pair."""
+    results = {}
+    for folder in folders:
+        results |= json.loads((Path(folder) / "benchmark.json").read_text())["results"]
+    conds = list(results)
+    methods = list(dict.fromkeys(m for c in conds for m in results[c]))
+    head = "| method | " + " | ".join(LABEL[c] for c in conds) + " | s / pair |"
+    lines = [head, "|---" * (len(conds) + 2) + "|"]
+    for m in methods:
+        cells, secs = [], []
+        for c in conds:
+            r = results[c].get(m)
+            if r is None:
+                cells.append("")
+                continue
+            cell = f"{100 * r['under_2deg']:.0f} % ({100 * r['under_5deg']:.0f} %)"
+            if "under_2deg_or_as_good" in r:  # (tables written before it was counted lack it)
+                cell += f" / {100 * r['under_2deg_or_as_good']:.0f} %"
+            cells.append(cell)
+            secs.append(r["seconds_per_pair"])
+        lines.append(f"| {m} | " + " | ".join(cells) + f" | {min(secs):.2f}-{max(secs):.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def _cpu_name() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -745,6 +772,13 @@ def main() -> None:
         "the training categories (start_study)",
     )
     p.add_argument(
+        "--summarise",
+        nargs="+",
+        type=Path,
+        metavar="FOLDER",
+        help="instead: one table of the benchmark.json files in these folders",
+    )
+    p.add_argument(
         "--picture",
         type=Path,
         metavar="PNG",
@@ -761,6 +795,9 @@ def main() -> None:
         torch.set_num_threads(a.threads)
     if a.picture:
         print(picture(a.picture, a.checkpoint))
+        return
+    if a.summarise:
+        print(summary_table(a.summarise))
         return
     if a.big:
         big = big_scan(a.big, a.checkpoint)
