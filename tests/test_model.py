@@ -336,6 +336,7 @@ def _rigid_pair(N, seed):
     return s * 10, moved[torch.randperm(N, generator=g)] * 10, (moved - s) * 10
 
 
+@pytest.mark.slow
 def test_tiny_model_overfits_one_rigid_pair():
     # The cycle term asks one pair's network to also learn the reverse task (S + v, S), which
     # slows a single-pair overfit several-fold; it is checked on its own in test_losses.py.

@@ -177,6 +177,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.slow
 def test_killed_training_process_resumes_to_the_same_parameters(tmp_path):
     import select
 

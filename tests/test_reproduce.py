@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 import torch
 
 from metareg.engine.checkpoint import load_checkpoint
@@ -13,6 +14,7 @@ def _params(runs):
     return {p.parent.name: load_checkpoint(p)["model"] for p in paths}
 
 
+@pytest.mark.slow
 def test_parallel_trainings_match_sequential(tmp_path, monkeypatch):
     data = tmp_path / "data"
     paths = {"data_root": data, "progress": False}
@@ -38,6 +40,7 @@ def test_parallel_trainings_match_sequential(tmp_path, monkeypatch):
     assert all(info["reused"] for info in again["table2"]["runs"].values())
 
 
+@pytest.mark.slow
 def test_seeds_verdict_shipping_and_reuse_of_shipped_models(tmp_path, monkeypatch):
     import dataclasses
 
@@ -82,6 +85,7 @@ def test_seeds_verdict_shipping_and_reuse_of_shipped_models(tmp_path, monkeypatc
     assert not any(info.get("reused") for info in third.values())
 
 
+@pytest.mark.slow
 def test_a_resumed_run_reports_the_seconds_of_all_its_sessions(tmp_path):
     # reproduce's tables print each run's training seconds; for a run resumed in this invocation
     # they are the whole run's (the logs' count), not only this session's part.

@@ -63,6 +63,7 @@ def _lrs(run):
     return {int(r["step"]): float(r["lr"]) for r in csv.DictReader((run / "train.csv").open())}
 
 
+@pytest.mark.slow
 def test_resume_across_learning_rate_decays_gives_bit_identical_parameters(tmp_path):
     # Decay x0.5 every 2 steps; the checkpoint at step 3 falls between two decays, so a resumed
     # scheduler that restarted its count (or an optimiser back at the initial lr) would decay at
@@ -107,6 +108,7 @@ def _running_means(model):
     return {k: v.clone() for k, v in model.state_dict().items() if k.endswith("running_mean")}
 
 
+@pytest.mark.slow
 def test_batch_norm_freezes_at_its_step_and_resumes_exactly(tmp_path):
     data = RigidPairs(_clouds(), train=True)
     two = Trainer(_config(2, bn_freeze_step=2), data, tmp_path / "two", progress=False)
@@ -129,6 +131,7 @@ def test_batch_norm_freezes_at_its_step_and_resumes_exactly(tmp_path):
         _config(2, bn_freeze_step=-1).validate()
 
 
+@pytest.mark.slow
 def test_resume_refuses_another_configuration(tmp_path):
     data = RigidPairs(_clouds(), train=True)
     Trainer(_config(2), data, tmp_path, progress=False).fit()
@@ -154,6 +157,7 @@ class _PoisonedPairs(torch.utils.data.Dataset):
         return item
 
 
+@pytest.mark.slow
 def test_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path):
     data = _PoisonedPairs()
     trainer = Trainer(_config(8), data, tmp_path, ckpt_every=2, progress=False)
@@ -174,6 +178,7 @@ def test_nan_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path):
     assert resumed.step == 8
 
 
+@pytest.mark.slow
 def test_evaluation_is_deterministic_and_reports_rigid_errors(tmp_path):
     cfg = _config(2)
     trainer = Trainer(cfg, RigidPairs(_clouds(), train=True), tmp_path, progress=False)
@@ -196,6 +201,7 @@ def test_eval_loader_subsamples_with_a_seed_per_index():
     assert torch.equal(torch.cat(a), torch.cat(b))  # batch size changes nothing
 
 
+@pytest.mark.slow
 def test_distributed_training_on_two_gloo_processes_keeps_ranks_identical(tmp_path):
     script = tmp_path / "ddp.py"
     script.write_text(
@@ -239,6 +245,7 @@ def test_distributed_training_on_two_gloo_processes_keeps_ranks_identical(tmp_pa
     assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["step"] == 3  # written by rank 0
 
 
+@pytest.mark.slow
 def test_fp16_needs_cuda_and_bf16_trains_on_a_cpu(tmp_path):
     with pytest.raises(ValueError, match="--amp fp16 needs a CUDA device; on a CPU use --amp bf16"):
         Trainer(_config(1), RigidPairs(_clouds(), train=True), tmp_path, amp="fp16", progress=False)
@@ -253,6 +260,7 @@ def test_fp16_needs_cuda_and_bf16_trains_on_a_cpu(tmp_path):
     assert a["loss"] != b["loss"]
 
 
+@pytest.mark.slow
 def test_train_and_evaluate_commands(tmp_path, capsys):
     from metareg.cli import main
     from metareg.data import generate_synthshapes40
