@@ -373,8 +373,9 @@ def plot_error_clouds(clouds, errors, titles, mask=None, up: str = "z", vmax=Non
             x, y, z = q[:, 0], -q[:, 2], q[:, 1]
         elif up == "-y":
             x, y, z = q[:, 0], q[:, 2], -q[:, 1]
+        size = 5.0 if len(sel) <= 1500 else 2.0  # sparse clouds need larger dots to be seen
         sc = ax.scatter(
-            x, y, z, s=2.0, c=e[sel], cmap="inferno_r", vmin=0, vmax=vmax, depthshade=False, linewidths=0
+            x, y, z, s=size, c=e[sel], cmap="inferno_r", vmin=0, vmax=vmax, depthshade=False, linewidths=0
         )
         _equal(ax, [p], up)
         ax.view_init(20, -60)
