@@ -4,9 +4,9 @@
 each notebook is prepared with its tiny configuration by papermill and executed under nbval
 ``--nbval-lax``, so that errors and the golden cells tagged ``nbval-check-output`` fail the suite).
 
-Tests that train a model are marked ``slow``, and so is every notebook test (marked
-``notebooks``): ``python -m pytest -m "not slow"`` runs the fast part alone. ``--no-notebooks``
-skips the notebooks only.
+Tests that train a model (or time its training steps) are marked ``slow``, and so is every
+notebook test (marked ``notebooks``): ``python -m pytest -m "not slow"`` runs the fast part
+alone. ``--no-notebooks`` skips the notebooks only.
 """
 
 import pytest

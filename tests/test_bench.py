@@ -33,6 +33,7 @@ def _parse(argv):
     return parser.parse_args(argv)
 
 
+@pytest.mark.slow  # times training steps
 def test_bench_runs_at_tiny_and_writes_the_documented_json(tmp_path, capsys):
     path = tmp_path / "bench.json"
     args = _parse(
@@ -71,6 +72,7 @@ def test_bench_runs_at_tiny_and_writes_the_documented_json(tmp_path, capsys):
     assert "training step" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # times training steps
 def test_bf16_run_takes_the_bfloat16_matmul_rate_as_its_floor(tmp_path):
     path = tmp_path / "bench.json"
     args = _parse(["bench", "--preset", "tiny", "--quick", "--bf16", "--no-kitti", "--json", str(path)])
@@ -160,6 +162,7 @@ def test_keep_freed_memory_stops_refaulting_large_blocks():
     assert faults < 2 * pages, f"{faults} page faults for 5 reuses of a {pages}-page block"
 
 
+@pytest.mark.slow  # times training steps
 def test_cpu_preset_floor_ratio_is_its_step_over_its_flops_at_the_best_rate():
     r = bench.run_benchmark(
         "tiny", reps=1, naive=False, kitti=False, throughput_preset="cpu", log=lambda *_: None
