@@ -18,6 +18,7 @@ def test_every_subcommand_has_help(capsys):
         assert "--data-root" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # trains tiny models
 def test_seeds_reapply_icp_and_longer_on_the_tiny_preset(tmp_path):
     common = ["--preset", "tiny", "--data-root", str(tmp_path / "data"), "--runs", str(tmp_path / "runs")]
     out = tmp_path / "seeds.json"
