@@ -437,6 +437,8 @@ def plot_noise_sweep(sweeps: dict, paper: dict | None = None, title=None):
                     mew=1.5,
                     label=f"{m}, paper",
                 )
+        if len(xs) > 1 and xs[0] > xs[-1]:  # e.g. points kept: draw the noise growing to the right
+            ax.invert_xaxis()
         ax.set_xlabel(xlabel), ax.set_title(kind), ax.grid(alpha=0.3)
     axes[0].set_ylabel("EPE")
     axes[0].legend(fontsize=7)
