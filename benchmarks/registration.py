@@ -340,9 +340,10 @@ def big_scan(folder: Path, checkpoint: Path, source_points: int = 1_000_000, tar
 def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0.05, 0.1, 0.2)) -> str:
     """How ``register``'s tie margin (:data:`metareg.register.TIE_MARGIN`) would choose among its
     polished starts, on pairs of the *training* categories (never the test pairs): for each
-    margin, and for the earlier rule (three starts, the largest inlier share; its tie-break by
-    inlier RMS left out), the share of pairs whose kept start is under 2 and 5 degrees (the
-    brief polish's rotation, before the final polish)."""
+    margin among all its starts (network, centroids, identity and the screened hypotheses), and
+    for the rules among the first three only (the largest inlier share, and margin 0.1), the
+    share of pairs whose kept start is under 2 and 5 degrees (the brief polish's rotation,
+    before the final polish)."""
     import metareg.register as reg
 
     model, _ = load_model(checkpoint)
@@ -361,7 +362,7 @@ def margin_study(pairs: int, checkpoint: Path, conditions, margins=(0.0, 0.02, 0
             three.append(rotation_angle_deg(first["R"].T @ R))
             three_tied.append(rotation_angle_deg(reg._choose(r.candidates[:3], r.network_R)["R"].T @ R))
         rules = [("three starts, largest inlier share", three), ("three starts, margin 0.1", three_tied)]
-        rules += [(f"seven starts, margin {m:g}", errors[m]) for m in margins]
+        rules += [(f"all starts, margin {m:g}", errors[m]) for m in margins]
         for name, e in rules:
             e = np.array(e)
             lines.append(
