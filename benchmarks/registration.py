@@ -493,6 +493,57 @@ def network_study(pairs: int, checkpoint: Path, conditions, starts=(0, 3)) -> st
     return "\n".join(lines) + "\n"
 
 
+def overlap_study(pairs: int, checkpoint: Path, conditions, turns=(0.0, 5.0, 15.0, 40.0)) -> str:
+    """How far inliers lie from the target's surface in the true pose and in wrong ones, on
+    one-sided views of pairs of the *training* categories: each cloud keeps the half in front of
+    a plane through its centroid, the two planes' normals 60 degrees apart. For each turn of the
+    source about its centroid away from the true pose, the inlier share and
+    :attr:`metareg.refine.AlignmentQuality.inlier_plane_rms` as a share of the inlier threshold
+    (median and range over the pairs): what :data:`metareg.register.PLANE_RMS_SHARE` is chosen
+    from. No model is used (``checkpoint`` is ignored)."""
+    from metareg.refine import alignment_quality as quality
+
+    lines = [
+        "| condition | turned away from the truth (deg) | inliers: median | to the surface / threshold: "
+        "median | min-max |",
+        "|---|---|---|---|---|",
+    ]
+    for cond in conditions:
+        rows = {turn: ([], []) for turn in turns}
+        for i in range(pairs):
+            src, tgt, R, t = make_pair(i, cond, split="train")
+            g = np.random.default_rng([7, i])
+            view = g.normal(size=3)
+            view /= np.linalg.norm(view)
+            axis = np.cross(view, g.normal(size=3))
+            other = _axis_angle(axis, 60.0) @ view
+            cs = src.mean(0)
+            s_view = src[(src - cs) @ view > 0]
+            t_view = tgt[((tgt - t) @ R - cs) @ other > 0]
+            threshold = default_inlier_threshold(s_view)
+            for turn in turns:
+                c = s_view.mean(0)
+                turned = (s_view - c) @ _axis_angle(g.normal(size=3), turn).T + c
+                q = quality(turned @ R.T + t, t_view, threshold, plane=True)
+                rows[turn][0].append(q.inlier_fraction)
+                rows[turn][1].append(q.inlier_plane_rms / threshold)
+        for turn, (inl, plane) in rows.items():
+            lines.append(
+                f"| {LABEL[cond]} | {turn:g} | {100 * np.median(inl):.0f} % | {np.nanmedian(plane):.2f} | "
+                f"{np.nanmin(plane):.2f}-{np.nanmax(plane):.2f} |"
+            )
+        print("\n".join(lines[-len(turns) :]), flush=True)
+    return "\n".join(lines) + "\n"
+
+
+def _axis_angle(axis, degrees: float) -> np.ndarray:
+    """The rotation by ``degrees`` about ``axis`` (Rodrigues)."""
+    k = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = np.radians(degrees)
+    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+
+
 def _robust_cost(src: np.ndarray, tgt: np.ndarray):
     """(R, t) -> the truncated-quadratic cost of src moved by it against tgt, at register's
     default inlier threshold (one k-d tree per pair, shared by every motion scored)."""
@@ -761,6 +812,12 @@ def main() -> None:
         "categories (iterations_study)",
     )
     p.add_argument(
+        "--overlap-study",
+        action="store_true",
+        help="instead: the inliers' distance to the target's surface on one-sided views in the true "
+        "and in turned poses, training categories (overlap_study)",
+    )
+    p.add_argument(
         "--network-study",
         action="store_true",
         help="instead: register with the network iterated from 0 or 3 screened hypotheses and without "
@@ -813,6 +870,7 @@ def main() -> None:
         ("margin_study", margin_study),
         ("start_study", start_study),
         ("network_study", network_study),
+        ("overlap_study", overlap_study),
     )
     for name, study in studies:
         if getattr(a, name):

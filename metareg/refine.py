@@ -221,10 +221,11 @@ class AlignmentQuality:
             prefers the tighter of two fits with the same inliers).
         inlier_plane_rms: RMS distance of the inliers to the target's surface (the plane through
             their nearest target point's 10 nearest neighbours), NaN unless asked for. Where two
-            surfaces lie on each other it is far below the threshold (on training shapes in the
-            true pose 0.08-0.35 of it, 2048 points a cloud); where they only cross (a wrong pose)
-            near-uniform distances give about 0.45 of it (0.40-0.53 at 15 and 40 degrees off),
-            however small the overlap.
+            surfaces lie on each other it is well below the threshold; where they only cross (a
+            wrong pose) near-uniform distances give about 0.45 of it, however small the overlap
+            (one-sided views of training shapes, 2048 points a cloud: a median of 0.26-0.31 of
+            the threshold in the true pose, 0.43-0.45 at 15 degrees off;
+            ``benchmarks/registration.py --overlap-study``).
     """
 
     rms: float

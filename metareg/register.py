@@ -94,8 +94,9 @@ POOR_INLIER_FRACTION = 0.5
 #: distance to the target's surface (``AlignmentQuality.inlier_plane_rms``) is at most
 #: PLANE_RMS_SHARE of the inlier threshold. Two views of an object from different sides share
 #: only part of their surface; there the surfaces lie on each other, where a wrong pose only
-#: crosses them (chosen on training-category pairs cut into half-space views 60 degrees apart:
-#: 0.08-0.35 in the true pose, 0.40-0.53 at 15 and 40 degrees off).
+#: crosses them (training-category pairs cut into half-space views 60 degrees apart,
+#: ``benchmarks/registration.py --overlap-study``: 0.06-0.38 of the threshold in the true pose,
+#: median 0.26-0.31; 0.32-0.51 at 15 degrees off, median 0.43-0.45).
 PARTIAL_INLIER_FRACTION, PLANE_RMS_SHARE = 0.2, 0.35
 #: The default inlier distance as a share of the source's robust radius.
 INLIER_SHARE = 0.05
