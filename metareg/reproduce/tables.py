@@ -22,8 +22,15 @@ def _table1(r: Reproduction, started):
     specs = table1_specs(r)
     for (_, _, cfg), model in zip(specs, r.models(specs)):
         rows[f"ours v={cfg.meta.latent_dim}"] = r.evaluate(model_predictor(model), ds, cfg)
-    notes = [f"data: {ds}, trained on labels 0-19 (train split), tested on labels 20-39 (test split)"]
+    notes = [f"data: {ds}, trained on labels 0-19 (train split), tested on labels 20-39 (test split)", _PAIRS]
     return r.write("table1", rows, notes, started)
+
+
+#: How the 2048-point test pairs meet the models' input size.
+_PAIRS = (
+    "test pairs reduced to the model's input size one-to-one: one random subset of the source, and "
+    "the target the same points moved (shuffled), as the paper's G = R S + t"
+)
 
 
 def _seed_run(name: str, seed: int) -> str:
@@ -90,7 +97,7 @@ def _table2(r: Reproduction, started):
     for (fc, f3d), (mc, meta) in pairs:
         per_seed["F3D"].append(r.evaluate(model_predictor(f3d), ds, fc))
         per_seed["ours"].append(r.evaluate(model_predictor(meta), ds, mc))
-    notes = [f"data: {ds}, trained on labels 0-19 (train split), tested on labels 20-39 (test split)"]
+    notes = [f"data: {ds}, trained on labels 0-19 (train split), tested on labels 20-39 (test split)", _PAIRS]
     if len(pairs) == 1:
         rows = {name: values[0] for name, values in per_seed.items()}
     else:
