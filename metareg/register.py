@@ -264,6 +264,7 @@ def register(
     target_features=None,
     progress: bool | None = None,
     max_points: int = 20000,
+    network: bool = True,
 ) -> RegistrationResult:
     """Move ``source`` onto ``target``: a per-point flow, or with ``rigid`` a rigid motion.
 
@@ -286,6 +287,9 @@ def register(
             [0, 1]), required exactly when the model was trained with C = learner.in_features > 0.
         progress: flow mode, True / False / None (a bar once the work takes more than 2 s).
         max_points: clouds larger than this are polished and measured on seeded subsets.
+        network: rigid mode with ``refine='icp'``: False skips the network (no model is loaded):
+            the search over rotation hypotheses and the polish alone, which on the registration
+            benchmark is as accurate in about half the time (``results/register/README.md``).
     Returns:
         :class:`RegistrationResult`; a warning when the alignment looks poor.
     """
@@ -300,13 +304,22 @@ def register(
         raise ValueError(f"iterations must be at least 1, got {iterations}.")
     if inlier_threshold is not None and not inlier_threshold > 0:
         raise ValueError(f"inlier_threshold must be positive, got {inlier_threshold}.")
-    if model is None:
+    if not network and not (rigid and refine == "icp"):
+        raise ValueError(
+            "network=False needs rigid=True and refine='icp': without the network only the search "
+            "over rotation hypotheses and the polish fit a motion."
+        )
+    if not network:
+        model = None  # nothing of it is used
+    elif model is None:
         from .engine.checkpoint import load_model
 
         model, _ = load_model(resolve_checkpoint(checkpoint), device=device)
-    k = int(model.config.train.num_points)
+    k = int(model.config.train.num_points) if model is not None else 0
     N, M = len(source), len(target)
-    channels = int(model.config.learner.in_features)
+    channels = int(model.config.learner.in_features) if model is not None else 0
+    if not network:
+        source_features = target_features = None  # per-point features only ever feed the network
     if channels > 0 and (source_features is None or target_features is None):
         raise ValueError(
             f"The model takes {channels} feature channels per point: "
@@ -318,7 +331,7 @@ def register(
         source_features = _features(source_features, N, channels, "source_features")
         target_features = _features(target_features, M, channels, "target_features")
     if samplings is None:
-        samplings = 1 if N <= k else min(4, math.ceil(N / k))
+        samplings = 1 if N <= k or k == 0 else min(4, math.ceil(N / k))
     if int(samplings) < 1:
         raise ValueError(f"samplings must be at least 1, got {samplings}.")
     samplings = int(samplings)
@@ -335,8 +348,9 @@ def register(
     tgt_n = (target - center) * scale  # (M, 3)
     threshold_n = FRAME_RADIUS * INLIER_SHARE if inlier_threshold is None else inlier_threshold * scale
     rng = np.random.default_rng(seed)
-    was_training = model.training
-    model.eval()  # deterministic VAE codes (its mean), batch norm with running statistics
+    was_training = model.training if model is not None else False
+    if model is not None:
+        model.eval()  # deterministic VAE codes (its mean), batch norm with running statistics
     try:
         if not rigid:
             flow_n = _flow_mode(
@@ -354,7 +368,7 @@ def register(
             fields: dict = {}
         else:
             flow_n, fields = _rigid_mode(
-                _Predictor(model, {}),
+                _Predictor(model, {}) if model is not None else None,
                 src_n,
                 tgt_n,
                 k,
@@ -368,7 +382,8 @@ def register(
                 target_features,
             )
     finally:
-        model.train(was_training)
+        if model is not None:
+            model.train(was_training)
 
     from scipy.spatial import cKDTree
 
@@ -580,8 +595,9 @@ def _rigid_mode(
     from scipy.spatial import cKDTree
 
     N, M = len(src_n), len(tgt_n)
-    si, ti = _sample_indices(N, k, rng), _sample_indices(M, k, rng)
-    s, tg = src_n[si], tgt_n[ti]
+    if predict is not None:
+        si, ti = _sample_indices(N, k, rng), _sample_indices(M, k, rng)
+        s, tg = src_n[si], tgt_n[ti]
     if source_features is not None:
         dev = predict.device
         predict.feats = {
@@ -618,8 +634,11 @@ def _rigid_mode(
             threshold_n,
             SCREEN_KEEP,
         )
-        starts += [(h["R0"], h["t0"]) for h in screened[:NETWORK_STARTS]]
-    runs = _iterate(predict, s, tg, starts, iterations, tolerance_deg)
+        starts += [(h["R0"], h["t0"]) for h in screened[: NETWORK_STARTS if predict is not None else 0]]
+    if predict is not None:
+        runs = _iterate(predict, s, tg, starts, iterations, tolerance_deg)
+    else:  # no network: its start stays where it is
+        runs = [(R0, t0, 0, None, []) for R0, t0 in starts]
     R, t, used, converged, history = runs[0]
     fields = {
         "iterations": used,

@@ -61,6 +61,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="rigid mode: icp (default) searches rotation hypotheses and polishes by point-to-plane ICP; "
         "none keeps the network's result (only for poses within its trained range, 45 degrees per axis)",
     )
+    p.add_argument(
+        "--no-network",
+        action="store_true",
+        help="rigid mode: skip the network, only the search over rotation hypotheses and the polish (on "
+        "the registration benchmark as accurate, in about half the time; no checkpoint is read)",
+    )
     p.add_argument("--iterations", type=int, default=8, help="rigid mode: network applications at most (8)")
     p.add_argument(
         "--tolerance-deg",
@@ -124,16 +130,19 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.min_inliers is not None and not 0 <= args.min_inliers <= 1:
         raise ValueError(f"--min-inliers must be a share between 0 and 1, got {args.min_inliers}.")
-    checkpoint = resolve_checkpoint(args.checkpoint)  # fail before reading large files
+    if args.no_network and not (rigid and args.refine == "icp"):
+        raise ValueError("--no-network needs --rigid (or --transform) and --refine icp.")
+    # fail before reading large files
+    checkpoint = None if args.no_network else resolve_checkpoint(args.checkpoint)
     src = read_points(args.source, args.mesh_points, args.seed, args.drop_nonfinite)
     tgt = read_points(args.target, args.mesh_points, args.seed + 1, args.drop_nonfinite)
     for name, path, d in (("source", args.source, src), ("target", args.target, tgt)):
         extra = f", array '{d['key']}'" if "key" in d else ""
         sampled = " sampled from a mesh" if d["kind"] == "mesh" else ""
         print(f"{name}: {path}: {len(d['points'])} points{sampled}{extra}")
-    model, _ = load_model(checkpoint, device=args.device)
+    model = None if args.no_network else load_model(checkpoint, device=args.device)[0]
     feats = {}
-    channels = model.config.learner.in_features
+    channels = model.config.learner.in_features if model is not None else 0
     if channels:
         if channels != 3 or "colors" not in src or "colors" not in tgt:
             raise ValueError(
@@ -156,21 +165,24 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             samplings=args.samplings,
             progress=False if args.no_progress else None,
+            network=not args.no_network,
             **feats,
         )
+    used = "no network" if model is None else f"model: {checkpoint} ({result.num_points} points per cloud)"
     print(
-        f"model: {checkpoint} ({result.num_points} points per cloud); normalised with centre "
-        f"{np.array2string(result.center, precision=4)} and scale {result.scale:.6g}"
+        f"{used}; normalised with centre {np.array2string(result.center, precision=4)} "
+        f"and scale {result.scale:.6g}"
     )
     if rigid:
         net_angle = rotation_angle_deg(result.network_R)
         final_angle = rotation_angle_deg(result.R)
         steps = ", ".join(f"{a:.2f}" for a in result.history)
         state = "converged" if result.converged else "not converged"
-        print(
-            f"network: {result.iterations} application(s) ({state}; update angles {steps} deg), "
-            f"rotation {net_angle:.2f} deg"
-        )
+        if model is not None:
+            print(
+                f"network: {result.iterations} application(s) ({state}; update angles {steps} deg), "
+                f"rotation {net_angle:.2f} deg"
+            )
         if result.refine == "icp":
             print(
                 f"polish: point-to-plane ICP, {result.icp_iterations} iteration(s) from the "

@@ -198,3 +198,23 @@ def test_a_partial_overlap_that_fits_is_not_called_poor():
     turn = Rotation.from_rotvec(np.radians(20.0) * np.array([0.0, 1.0, 0.0])).as_matrix()
     wrong = alignment_quality(((s - c) @ turn.T + c) @ r.R.T + r.t, target, q.threshold, plane=True)
     assert wrong.inlier_fraction < 0.5 and wrong.inlier_plane_rms > reg.PLANE_RMS_SHARE * q.threshold
+
+
+def test_without_the_network_no_model_is_needed(tmp_path, capsys):
+    R = euler_to_matrix(2.8, -0.4, 1.1)  # about 160 degrees
+    s, target, t = _lopsided_pair(R, seed=5)
+    r = register(s, target, rigid=True, network=False, checkpoint=tmp_path / "absent.pt")
+    assert rotation_angle_deg(r.R.T @ R) < 0.5 and r.iterations == 0 and r.history == []
+    with pytest.raises(ValueError, match="network=False needs rigid=True and refine='icp'"):
+        register(s, target, network=False)
+    with pytest.raises(ValueError, match="network=False needs rigid=True and refine='icp'"):
+        register(s, target, rigid=True, refine="none", network=False)
+    np.save(tmp_path / "s.npy", s)
+    np.save(tmp_path / "t.npy", target)
+    argv = [str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--out", str(tmp_path / "w.npy")]
+    argv += ["--checkpoint", str(tmp_path / "absent.pt")]  # never read
+    assert run(_parse([*argv, "--no-network", "--transform", str(tmp_path / "T.txt")])) == 0
+    assert rotation_angle_deg(np.loadtxt(tmp_path / "T.txt")[:3, :3].T @ R) < 0.5
+    assert "no network;" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="--no-network needs --rigid"):
+        run(_parse([*argv, "--no-network"]))
