@@ -294,8 +294,9 @@ def build_book(
     (out / "executed").mkdir(parents=True, exist_ok=True)
     exporter = HTMLExporter(template_name="lab", **({"mathjax_url": mathjax} if mathjax else {}))
     seconds, pages = {}, []
-    chapters = notebooks(folder, only)
-    for k, nb_path in enumerate(chapters):
+    chapters = notebooks(folder)  # previous / next links run over every chapter
+    for nb_path in notebooks(folder, only):
+        k = chapters.index(nb_path)
         t0 = time.perf_counter()
         executed = out / "executed" / nb_path.name
         prepare(nb_path, executed, {}, execute=True, timeout=timeout)
@@ -319,7 +320,10 @@ def build_book(
             f"{nb_path.name:<34} {seconds[nb_path.stem]:7.1f} s -> {out / (nb_path.stem + '.html')}",
             flush=True,
         )
-    items = "\n".join(f'<li><a href="{stem}.html">{html_escape(title)}</a></li>' for stem, title in pages)
+    # the contents list every chapter, also those a partial build (``only``) left as they were
+    built = dict(pages)
+    every = [(p.stem, built.get(p.stem) or _title(json.loads(p.read_text()), p.stem)) for p in chapters]
+    items = "\n".join(f'<li><a href="{stem}.html">{html_escape(title)}</a></li>' for stem, title in every)
     (out / "index.html").write_text(
         "<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>metareg: the tutorial</title></head>\n"
         "<body style='font-family: sans-serif; max-width: 50em; margin: 2em auto'>\n"
