@@ -5,7 +5,8 @@
 Pairs: unseen SynthShapes40 shapes (test split, categories 20-39, never trained on), their meshes
 regenerated from the dataset's seeds; source and target are 2048 points each, sampled
 *independently* from the mesh (no shared points), in the unit sphere x 10. Pose: Euler angles about
-x, y, z each uniform in [-45, 45] degrees (either sign), translation uniform in [-5, 5]^3.
+x, y, z each uniform in [-45, 45] degrees (either sign), translation uniform in [-5, 5]^3; the
+``-any`` conditions turn the same pairs by a rotation uniform over SO(3) instead.
 Conditions (the paper's strengths): clean; G.D. (Gaussian drift, std 0.05, both clouds); D.I.
 (each cloud keeps the 75 % of its points nearest to a random point of its own); P.O. (148
 outliers, 7.2 % of 2048, added to each cloud, uniform in its bounding box). Every pair is seeded by its index.
@@ -14,8 +15,13 @@ Methods, all on the same pairs:
 - ``network``: one application of the model and a robust Kabsch fit (``register(rigid=True,
   refine='none', iterations=1)``);
 - ``network + iterations``: the same iterated to convergence (at most 8);
-- ``register``: the default, iterations then the point-to-plane polish from seven starts (the
-  network's result, the centroids, the identity, the four principal-axes alignments);
+- ``register``: the default, the network's iterations, the search over 60 rotation hypotheses
+  and the principal-axes alignments (screened by batched ICP), then the point-to-plane polish
+  from the network's result, the centroids, the identity and the three best hypotheses;
+- ``register without the network``: the same call with the network's flow replaced by zeros
+  (:class:`ZeroFlow`; everything else identical, the forward passes included);
+- ``register --no-network``: ``register(network=False)``, the same search and polish with no
+  network at all (no forward passes, no model);
 - ``ICP``: the project's point-to-point ICP from the identity (:func:`metareg.core.baselines.icp`,
   50 iterations), what the paper's tables use;
 - ``Open3D``: FPFH features + RANSAC + point-to-plane ICP (Open3D's global registration
@@ -633,6 +639,7 @@ def benchmark(
         "network + iterations": lambda s, t: _reg(register(s, t, model=model, rigid=True, refine="none")),
         "register": lambda s, t: _reg(register(s, t, model=model, rigid=True)),
         "register without the network": lambda s, t: _reg(register(s, t, model=zero, rigid=True)),
+        "register --no-network": lambda s, t: _reg(register(s, t, rigid=True, network=False)),
         "ICP": _icp,
     }
     if open3d:
