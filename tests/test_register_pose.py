@@ -154,9 +154,9 @@ def test_cli_recovers_a_half_turn_with_the_shipped_model(tmp_path, capsys):
 
 
 def test_a_pair_that_fits_in_no_pose_warns_after_searching_all_of_them(tmp_path, capsys):
-    """A block against a long rod: no rotation puts one on the other. Every hypothesis is tried
-    (more starts than the three local ones and the four principal axes), the best still fits
-    poorly, and register says so; with --min-inliers the command fails."""
+    """A block against a long rod: no rotation puts one on the other. All 64 hypotheses are
+    screened and the best kept beside the three local starts, the best still fits poorly, and
+    register says so; with --min-inliers the command fails."""
     g = np.random.default_rng(1)
     s = _boxes(800, g, LOPSIDED)
     rod = _boxes(1200, g, [((200.0, 4.0, 4.0), (0.0, 0.0, 0.0))])
