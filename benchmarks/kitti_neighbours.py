@@ -51,12 +51,20 @@ def main() -> None:
     p.add_argument("--dataset", default="kittilike")
     p.add_argument("--points", type=int, default=8192, help="Table 5's point count (default: 8192)")
     p.add_argument("--limit", type=int, help="scans to evaluate (default: all)")
+    p.add_argument(
+        "--settings",
+        nargs="+",
+        choices=["table5", "scaled", "trained"],
+        default=["table5", "scaled", "trained"],
+        help="which of the three settings to measure (default: all)",
+    )
     p.add_argument("--out", type=Path)
     a = p.parse_args()
     rows, zero = {}, {}
     for path in a.checkpoints:
         model, _ = load_model(path)
-        for setting, cfg in settings(model.config, a.points).items():
+        chosen = dict(zip(["table5", "scaled", "trained"], settings(model.config, a.points).items()))
+        for setting, cfg in (chosen[name] for name in a.settings):
             n = cfg.train.num_points
             _, _, test = splits(a.dataset, a.data_root, num_points=n)
             if n not in zero:
