@@ -780,6 +780,15 @@ def _cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
+def _repository_path(path: Path) -> str:
+    """``path`` relative to the repository when it lies inside it (records name no machine's folders)."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        return str(Path(path).resolve().relative_to(root))
+    except ValueError:
+        return str(path)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pairs", type=int, default=100, help="pairs per condition (default 100)")
@@ -911,7 +920,7 @@ def main() -> None:
     if a.out:
         a.out.mkdir(parents=True, exist_ok=True)
         meta = {
-            "checkpoint": str(a.checkpoint),
+            "checkpoint": _repository_path(a.checkpoint),
             "pairs": a.pairs,
             "machine": f"{_cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, "
             f"{torch.get_num_threads()} threads",
