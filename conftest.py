@@ -32,3 +32,18 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.slow)  # running a notebook is slow by any measure
             if config.getoption("--no-notebooks"):
                 item.add_marker(skip)
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One torch thread for a module's tests (``pytestmark = pytest.mark.usefixtures("one_thread")``).
+
+    On small tensors intra-op threading costs more than it gains (batch norm on 2 threads took
+    ~10 ms a call against ~20 us on one), which would make registration tests ten times slower.
+    """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

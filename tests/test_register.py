@@ -22,15 +22,7 @@ from metareg.register import normalisation, register, resolve_checkpoint
 from metareg.register_cli import EXIT_POOR, add_parser, run
 from metareg.viz import render_registration
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    # On small tensors intra-op threading costs more than it gains (here: batch norm on 2 threads
-    # took ~10 ms a call against ~20 us on one), which would make these tests ten times slower.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

@@ -16,13 +16,7 @@ from metareg.refine import estimate_normals, icp_batch, rotation_angle_deg, rota
 from metareg.register import register
 from metareg.register_cli import EXIT_POOR, add_parser, run
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 class ZeroFlow(nn.Module):

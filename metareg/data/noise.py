@@ -58,7 +58,9 @@ def _knn_crop(points: np.ndarray, rng: np.random.Generator, keep: int) -> np.nda
     return _nearest(points, points[rng.integers(len(points))], keep)
 
 
-def _remap(correspondence: np.ndarray, target_index: np.ndarray, target_size: int) -> np.ndarray:
+def remap_correspondence(
+    correspondence: np.ndarray, target_index: np.ndarray, target_size: int
+) -> np.ndarray:
     """A correspondence (N,) into an old target of ``target_size`` points, re-pointed into the new
     target ``old_target[target_index]``: -1 where a source point's image was dropped."""
     new_position = np.full(target_size + 1, -1, np.int64)  # the extra slot maps -1 to -1
@@ -77,7 +79,7 @@ def _select(pair: dict, source_index: np.ndarray, target_index: np.ndarray) -> d
         if k in pair:
             out[k] = pair[k][target_index]
     if "correspondence" in pair:
-        out["correspondence"] = _remap(
+        out["correspondence"] = remap_correspondence(
             pair["correspondence"][source_index], target_index, len(pair["target"])
         )
     return out

@@ -22,6 +22,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from ..core.config import Config
+from ..data.noise import remap_correspondence
 
 __all__ = [
     "PAIRINGS",
@@ -114,9 +115,7 @@ def fit_point_count(item: dict, num_points: int, min_points: int, rng: np.random
         second = rng.choice(others, fill - len(first), replace=False)
         tgt_idx = rng.permutation(np.concatenate([images, first, second]))
     out.update(_take(item, _TARGET_KEYS, tgt_idx))
-    new_position = np.full(m + 1, -1, np.int64)  # the extra slot maps -1 to -1
-    new_position[tgt_idx] = np.arange(len(tgt_idx))
-    out["correspondence"] = torch.from_numpy(new_position[out["correspondence"].numpy()])
+    out["correspondence"] = torch.from_numpy(remap_correspondence(out["correspondence"].numpy(), tgt_idx, m))
     return out
 
 
