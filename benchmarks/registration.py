@@ -15,13 +15,14 @@ Methods, all on the same pairs:
 - ``network``: one application of the model and a robust Kabsch fit (``register(rigid=True,
   refine='none', iterations=1)``);
 - ``network + iterations``: the same iterated to convergence (at most 8);
-- ``register``: the default, the network's iterations, the search over 60 rotation hypotheses
-  and the principal-axes alignments (screened by batched ICP), then the point-to-plane polish
-  from the network's result, the centroids, the identity and the three best hypotheses;
-- ``register without the network``: the same call with the network's flow replaced by zeros
-  (:class:`ZeroFlow`; everything else identical, the forward passes included);
-- ``register --no-network``: ``register(network=False)``, the same search and polish with no
-  network at all (no forward passes, no model);
+- ``register``: the default, ``register(rigid=True)`` with no network: the search over 60
+  rotation hypotheses and the principal-axes alignments (screened by batched ICP), then the
+  point-to-plane polish from the centroids, the identity and the three best hypotheses;
+- ``register --network``: the same with the tool model's network iterated first, its result one
+  more start of the polish and the reference for ties;
+- ``register --network, flow zeroed``: that call with the network's flow replaced by zeros
+  (:class:`ZeroFlow`; everything else identical, the forward passes included): "the same
+  pipeline without the network" in the strictest sense;
 - ``ICP``: the project's point-to-point ICP from the identity (:func:`metareg.core.baselines.icp`,
   50 iterations), what the paper's tables use;
 - ``Open3D``: FPFH features + RANSAC + point-to-plane ICP (Open3D's global registration
@@ -637,9 +638,9 @@ def benchmark(
     methods = {
         "network": lambda s, t: _reg(register(s, t, model=model, rigid=True, refine="none", iterations=1)),
         "network + iterations": lambda s, t: _reg(register(s, t, model=model, rigid=True, refine="none")),
-        "register": lambda s, t: _reg(register(s, t, model=model, rigid=True)),
-        "register without the network": lambda s, t: _reg(register(s, t, model=zero, rigid=True)),
-        "register --no-network": lambda s, t: _reg(register(s, t, rigid=True, network=False)),
+        "register": lambda s, t: _reg(register(s, t, rigid=True)),
+        "register --network": lambda s, t: _reg(register(s, t, model=model, rigid=True)),
+        "register --network, flow zeroed": lambda s, t: _reg(register(s, t, model=zero, rigid=True)),
         "ICP": _icp,
     }
     if open3d:

@@ -14,24 +14,27 @@ What happens between the user's arrays and the model:
 3. Flow mode (``rigid=False``): the flow predicted at the sampled source points is carried to
    every source point by inverse-distance weighting of its 3 nearest sampled points; several
    samplings are averaged for large clouds.
-4. Rigid mode (``rigid=True``), iterated: predict the flow of the source as it now lies, fit a
-   rigid motion to it by robust Kabsch (points whose flow disagrees with the fit weigh less,
-   :func:`metareg.refine.robust_kabsch`), move the source, and predict again, until the update
-   is below ``tolerance_deg`` (and a matching translation) or ``iterations`` are used; the network
-   starts with the centroids on each other. Then (``refine='icp'``) the pose is searched over all
-   of SO(3): 60 rotation hypotheses spread evenly over it (:func:`metareg.refine.rotation_grid`,
-   every rotation within 44 degrees of one) and the four alignments of the clouds' principal axes,
-   each with the centroids on each other, are screened together by a short batched point-to-plane
-   ICP on 128 points (:func:`metareg.refine.icp_batch`) and ranked by the robust cost
-   (:class:`metareg.refine.AlignmentQuality`); the best three distinct ones join the network's
-   result, the centroids and the identity as starts of the polish (``NETWORK_STARTS`` > 0 also
-   iterates the network from the best hypotheses, in the same batches as its own start). Every
-   start is polished briefly on a subset; of those whose robust cost is within 10 % of the
-   lowest, the one nearest to the network's estimate is polished to the end (on a symmetric
-   shape several poses fit equally well, and within its trained range the network knows which
-   motions are likely); ``result.start`` says which it was, and a warning says when other poses
-   fit as well. No per-point flow of a million-point cloud is ever computed: the motion is
-   fitted on samples and applied to every point.
+4. Rigid mode (``rigid=True``). The pose is searched over all of SO(3): 60 rotation hypotheses
+   spread evenly over it (:func:`metareg.refine.rotation_grid`, every rotation within 44 degrees
+   of one) and the four alignments of the clouds' principal axes, each with the centroids on each
+   other, are screened together by a short batched point-to-plane ICP on 128 points
+   (:func:`metareg.refine.icp_batch`) and ranked by the robust cost
+   (:class:`metareg.refine.AlignmentQuality`); the best three distinct ones, the centroids and
+   the identity are the starts of the polish. Every start is polished briefly on a subset; of
+   those whose robust cost is within 10 % of the lowest, the one nearest to the reference
+   estimate is polished to the end (on a symmetric shape several poses fit equally well);
+   ``result.start`` says which it was, and a warning says when other poses fit as well.
+   By default this runs without a network: on the registration benchmark the shipped tool
+   model's network adds no accuracy to it and doubles the time (``results/register/README.md``).
+   With the network (``network=True``, or a ``model`` / ``checkpoint`` passed) the network is
+   iterated first and its result joins the starts and is the reference for ties: predict the
+   flow of the source as it now lies, fit a rigid motion to it by robust Kabsch (points whose
+   flow disagrees with the fit weigh less, :func:`metareg.refine.robust_kabsch`), move the
+   source, and predict again, until the update is below ``tolerance_deg`` (and a matching
+   translation) or ``iterations`` are used, starting with the centroids on each other
+   (``NETWORK_STARTS`` > 0 also iterates it from the best hypotheses, in the same batches).
+   ``refine='none'`` keeps the network's result alone. No per-point flow of a million-point
+   cloud is ever computed: the motion is fitted on samples and applied to every point.
 5. Quality, always: RMS distance of the moved source to the target, the share of source points
    within ``inlier_threshold`` of it (default: 5 % of the source's robust radius), the RMS of
    those and their distance to the target's surface; a warning when fewer than half the points
@@ -264,7 +267,7 @@ def register(
     target_features=None,
     progress: bool | None = None,
     max_points: int = 20000,
-    network: bool = True,
+    network: bool | None = None,
 ) -> RegistrationResult:
     """Move ``source`` onto ``target``: a per-point flow, or with ``rigid`` a rigid motion.
 
@@ -287,9 +290,13 @@ def register(
             [0, 1]), required exactly when the model was trained with C = learner.in_features > 0.
         progress: flow mode, True / False / None (a bar once the work takes more than 2 s).
         max_points: clouds larger than this are polished and measured on seeded subsets.
-        network: rigid mode with ``refine='icp'``: False skips the network (no model is loaded):
-            the search over rotation hypotheses and the polish alone, which on the registration
-            benchmark is as accurate in about half the time (``results/register/README.md``).
+        network: whether the network takes part. By default (None) it does when a ``model`` or
+            ``checkpoint`` is passed or the mode needs it (flow mode, ``refine='none'``); rigid
+            mode with ``refine='icp'`` and neither given runs the search over rotation
+            hypotheses and the polish alone, without loading a model: on the registration
+            benchmark that is as accurate as with the shipped tool model's network, in about half
+            the time (``results/register/README.md``). True adds the network's starts (loading
+            the shipped model if none is passed); False refuses a mode that needs it.
     Returns:
         :class:`RegistrationResult`; a warning when the alignment looks poor.
     """
@@ -304,13 +311,16 @@ def register(
         raise ValueError(f"iterations must be at least 1, got {iterations}.")
     if inlier_threshold is not None and not inlier_threshold > 0:
         raise ValueError(f"inlier_threshold must be positive, got {inlier_threshold}.")
+    if network is None:
+        network = model is not None or checkpoint is not None or not (rigid and refine == "icp")
     if not network and not (rigid and refine == "icp"):
         raise ValueError(
             "network=False needs rigid=True and refine='icp': without the network only the search "
             "over rotation hypotheses and the polish fit a motion."
         )
     if not network:
-        model = None  # nothing of it is used
+        if model is not None or checkpoint is not None:
+            raise ValueError("network=False uses no model: do not pass model or checkpoint with it.")
     elif model is None:
         from .engine.checkpoint import load_model
 
@@ -318,8 +328,11 @@ def register(
     k = int(model.config.train.num_points) if model is not None else 0
     N, M = len(source), len(target)
     channels = int(model.config.learner.in_features) if model is not None else 0
-    if not network:
-        source_features = target_features = None  # per-point features only ever feed the network
+    if not network and (source_features is not None or target_features is not None):
+        raise ValueError(
+            "source_features / target_features only feed the network, which this call does not use: "
+            "pass network=True (or a model trained with them) or leave them out."
+        )
     if channels > 0 and (source_features is None or target_features is None):
         raise ValueError(
             f"The model takes {channels} feature channels per point: "
@@ -432,11 +445,11 @@ def register(
             stacklevel=2,
         )
     if result.alternatives and not result.poor:
+        reference = "the network's estimate" if network else "the identity"
         warnings.warn(
             f"the pose is ambiguous: {result.alternatives} other pose(s) more than {DISTINCT_DEG:g} degrees "
             f"away fit the target as well or better (the shape may be symmetric); of the poses that fit "
-            f"equally well, the one nearest to the network's estimate is kept (result.candidates lists "
-            f"them all).",
+            f"equally well, the one nearest to {reference} is kept (result.candidates lists them all).",
             stacklevel=2,
         )
     return result
@@ -492,9 +505,10 @@ def _choose(candidates: list[dict], network_R: np.ndarray, margin: float = TIE_M
     Fits whose robust cost is within ``margin`` (default :data:`TIE_MARGIN`) of the lowest are
     equally good: on a
     symmetric shape (a vase, a table) another pose fits the surfaces as well as the true one, and
-    which of them scores lowest is decided by sampling noise. Among those, the one nearest to the
-    network's estimate is kept: the network has learned which motions users' pairs have, which
-    the surfaces alone cannot tell (:func:`_alternatives` counts the other poses that fit as well).
+    which of them scores lowest is decided by sampling noise. Among those, the one nearest to
+    ``network_R`` is kept: the network's estimate where it ran (it has learned which motions
+    users' pairs have, which the surfaces alone cannot tell), else the identity, the smallest
+    motion (:func:`_alternatives` counts the other poses that fit as well).
     """
     lowest = min(c["robust_cost"] for c in candidates)
     tied = [c for c in candidates if c["robust_cost"] <= (1.0 + margin) * lowest]
@@ -647,11 +661,12 @@ def _rigid_mode(
         "refine": refine,
         "network_R": R,
         "network_t": t,
-        "start": "network",
+        "start": "network" if predict is not None else "centroids",
     }
     if refine == "icp":
         # Every start is polished on a few points; only the chosen one is then polished on all of them.
-        choice = [("network", (R, t)), ("centroids", centroids), ("identity", (np.eye(3), np.zeros(3)))]
+        choice = [("network", (R, t))] if predict is not None else []  # else it is the centroids
+        choice += [("centroids", centroids), ("identity", (np.eye(3), np.zeros(3)))]
         choice += [(h["start"], (h["R"], h["t"])) for h in screened]
         choice += [(f"network from {h['start']}", run[:2]) for h, run in zip(screened, runs[1:])]
         candidates = []

@@ -51,8 +51,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--rigid",
         action="store_true",
-        help="fit a rigid motion, in any pose: iterate the network with a robust Kabsch fit, then polish "
-        "from its result and from rotation hypotheses over all of SO(3) (--refine)",
+        help="fit a rigid motion, in any pose: a search over rotation hypotheses covering SO(3) and a "
+        "point-to-plane ICP polish (--refine; --network adds the network's starts)",
     )
     p.add_argument(
         "--refine",
@@ -62,10 +62,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "none keeps the network's result (only for poses within its trained range, 45 degrees per axis)",
     )
     p.add_argument(
-        "--no-network",
+        "--network",
         action="store_true",
-        help="rigid mode: skip the network, only the search over rotation hypotheses and the polish (on "
-        "the registration benchmark as accurate, in about half the time; no checkpoint is read)",
+        help="rigid mode: iterate the network (the --checkpoint model) first and add its result to the "
+        "polish's starts (implied by --checkpoint and --refine none; on the registration benchmark the "
+        "shipped tool model adds no accuracy and doubles the time)",
     )
     p.add_argument("--iterations", type=int, default=8, help="rigid mode: network applications at most (8)")
     p.add_argument(
@@ -130,17 +131,16 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.min_inliers is not None and not 0 <= args.min_inliers <= 1:
         raise ValueError(f"--min-inliers must be a share between 0 and 1, got {args.min_inliers}.")
-    if args.no_network and not (rigid and args.refine == "icp"):
-        raise ValueError("--no-network needs --rigid (or --transform) and --refine icp.")
+    network = args.network or args.checkpoint is not None or not (rigid and args.refine == "icp")
     # fail before reading large files
-    checkpoint = None if args.no_network else resolve_checkpoint(args.checkpoint)
+    checkpoint = resolve_checkpoint(args.checkpoint) if network else None
     src = read_points(args.source, args.mesh_points, args.seed, args.drop_nonfinite)
     tgt = read_points(args.target, args.mesh_points, args.seed + 1, args.drop_nonfinite)
     for name, path, d in (("source", args.source, src), ("target", args.target, tgt)):
         extra = f", array '{d['key']}'" if "key" in d else ""
         sampled = " sampled from a mesh" if d["kind"] == "mesh" else ""
         print(f"{name}: {path}: {len(d['points'])} points{sampled}{extra}")
-    model = None if args.no_network else load_model(checkpoint, device=args.device)[0]
+    model = load_model(checkpoint, device=args.device)[0] if network else None
     feats = {}
     channels = model.config.learner.in_features if model is not None else 0
     if channels:
@@ -165,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             samplings=args.samplings,
             progress=False if args.no_progress else None,
-            network=not args.no_network,
+            network=network,
             **feats,
         )
     used = "no network" if model is None else f"model: {checkpoint} ({result.num_points} points per cloud)"

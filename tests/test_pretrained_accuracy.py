@@ -68,12 +68,14 @@ def test_long_ours_stays_ahead_of_f3d_on_those_pairs(long_epe):
     assert long_epe["meta_v128"] < long_epe["f3d"] - 0.05
 
 
-#: The README's example (its register section): rotation error 0.198 degrees, translation error
-#: 0.57 mm against the true motion; the bounds add 0.05 degrees and 0.2 mm.
-EXAMPLE_ROTATION_DEG, EXAMPLE_SHIFT_MM = 0.198 + 0.05, 0.57 + 0.2
+#: The README's example (its register section), rotation error (degrees) and translation error
+#: (mm) against the true motion: the default pipeline 0.268 / 0.56, with the tool model's network
+#: 0.199 / 0.57. The bounds add 0.05 degrees and 0.2 mm.
+EXAMPLE_ERRORS = {"default": (0.268, 0.56), "network": (0.199, 0.57)}
 
 
-def test_tool_model_registers_the_readme_example(tmp_path):
+@pytest.mark.parametrize("mode", list(EXAMPLE_ERRORS))
+def test_register_on_the_readme_example(tmp_path, mode):
     from metareg.cli import main
 
     threads = torch.get_num_threads()
@@ -86,9 +88,11 @@ def test_tool_model_registers_the_readme_example(tmp_path):
             str(ROOT / "examples" / "toilet_scan.ply"),
         ]
         argv += ["--rigid", "--no-progress", "--out", str(tmp_path / "w.ply")]
+        argv += ["--network"] if mode == "network" else []
         assert main([*argv, "--transform", str(tmp_path / "T.txt")]) == 0
     finally:
         torch.set_num_threads(threads)
     T, truth = np.loadtxt(tmp_path / "T.txt"), np.loadtxt(ROOT / "examples" / "toilet_true_transform.txt")
-    assert rotation_angle_deg(T[:3, :3].T @ truth[:3, :3]) < EXAMPLE_ROTATION_DEG
-    assert np.linalg.norm(T[:3, 3] - truth[:3, 3]) < EXAMPLE_SHIFT_MM
+    rotation, shift = EXAMPLE_ERRORS[mode]
+    assert rotation_angle_deg(T[:3, :3].T @ truth[:3, :3]) < rotation + 0.05
+    assert np.linalg.norm(T[:3, 3] - truth[:3, 3]) < shift + 0.2

@@ -133,18 +133,21 @@ def _parse(argv):
     return parser.parse_args(["register", *argv])
 
 
-def test_cli_recovers_a_half_turn_with_the_shipped_model(tmp_path, capsys):
-    if not reg.DEFAULT_CHECKPOINT.is_file():
+@pytest.mark.parametrize("network", [False, True], ids=["default", "with-the-shipped-network"])
+def test_cli_recovers_a_half_turn(tmp_path, capsys, network):
+    if network and not reg.DEFAULT_CHECKPOINT.is_file():
         pytest.skip("the tool model is not shipped in this checkout")
     R = euler_to_matrix(np.pi, 0.3, -0.2)  # about 180 degrees
     s, target, t = _lopsided_pair(R, seed=3)
     np.save(tmp_path / "s.npy", s)
     np.save(tmp_path / "t.npy", target)
     argv = [str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--rigid", "--out", str(tmp_path / "w.npy")]
+    argv += ["--network"] if network else []
     assert run(_parse([*argv, "--transform", str(tmp_path / "T.txt"), "--min-inliers", "0.8"])) == 0
     T = np.loadtxt(tmp_path / "T.txt")
     assert rotation_angle_deg(T[:3, :3].T @ R) < 0.5
-    assert "warning" not in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "warning" not in printed and ("network: " in printed) == network
 
 
 def test_a_pair_that_fits_in_no_pose_warns_after_searching_all_of_them(tmp_path, capsys):
@@ -194,21 +197,30 @@ def test_a_partial_overlap_that_fits_is_not_called_poor():
     assert wrong.inlier_fraction < 0.5 and wrong.inlier_plane_rms > reg.PLANE_RMS_SHARE * q.threshold
 
 
-def test_without_the_network_no_model_is_needed(tmp_path, capsys):
+def test_without_the_network_no_model_is_needed(tmp_path, capsys, monkeypatch):
+    """Rigid mode's default reads no checkpoint: the shipped one is pointed at a missing file."""
+    monkeypatch.setattr(reg, "DEFAULT_CHECKPOINT", tmp_path / "absent.pt")
     R = euler_to_matrix(2.8, -0.4, 1.1)  # about 160 degrees
     s, target, t = _lopsided_pair(R, seed=5)
-    r = register(s, target, rigid=True, network=False, checkpoint=tmp_path / "absent.pt")
-    assert rotation_angle_deg(r.R.T @ R) < 0.5 and r.iterations == 0 and r.history == []
+    for r in (register(s, target, rigid=True), register(s, target, rigid=True, network=False)):
+        assert rotation_angle_deg(r.R.T @ R) < 0.5 and r.iterations == 0 and r.history == []
+        assert r.start != "network" and "network" not in {c["start"] for c in r.candidates}
     with pytest.raises(ValueError, match="network=False needs rigid=True and refine='icp'"):
         register(s, target, network=False)
     with pytest.raises(ValueError, match="network=False needs rigid=True and refine='icp'"):
         register(s, target, rigid=True, refine="none", network=False)
+    with pytest.raises(ValueError, match="network=False uses no model"):
+        register(s, target, model=ZeroFlow(), rigid=True, network=False)
+    with pytest.raises(ValueError, match="only feed the network"):
+        register(s, target, rigid=True, source_features=s, target_features=target)
+    with pytest.raises(FileNotFoundError, match="absent.pt"):  # the network asked for: the model is read
+        register(s, target, rigid=True, network=True)
     np.save(tmp_path / "s.npy", s)
     np.save(tmp_path / "t.npy", target)
     argv = [str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--out", str(tmp_path / "w.npy")]
-    argv += ["--checkpoint", str(tmp_path / "absent.pt")]  # never read
-    assert run(_parse([*argv, "--no-network", "--transform", str(tmp_path / "T.txt")])) == 0
+    assert run(_parse([*argv, "--transform", str(tmp_path / "T.txt")])) == 0
     assert rotation_angle_deg(np.loadtxt(tmp_path / "T.txt")[:3, :3].T @ R) < 0.5
     assert "no network;" in capsys.readouterr().out
-    with pytest.raises(ValueError, match="--no-network needs --rigid"):
-        run(_parse([*argv, "--no-network"]))
+    for extra in (["--rigid", "--network"], ["--rigid", "--checkpoint", str(tmp_path / "absent.pt")], []):
+        with pytest.raises(FileNotFoundError):  # each of these uses the network
+            run(_parse([*argv, *extra]))
