@@ -257,17 +257,16 @@ def format_real(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def picture(path: Path, checkpoint: Path, condition: str = "clean-any", among: int = 10) -> str:
+def picture(path: Path, condition: str = "clean-any", among: int = 10) -> str:
     """Draw ``register`` on the benchmark pair of ``condition`` with the largest rotation among
     its first ``among`` pairs (chosen by the rotation alone, whatever the result); returns a
     one-line summary, also the picture's title."""
     from metareg.viz import render_registration
 
-    model, _ = load_model(checkpoint)
     pairs = [make_pair(i, condition) for i in range(among)]
     i = int(np.argmax([rotation_angle_deg(R) for *_, R, _ in pairs]))
     src, tgt, R, t = pairs[i]
-    r = _quiet_register(src, tgt, model)
+    r = _quiet_register(src, tgt, None)  # the default: no network
     summary = (
         f"{LABEL[condition]} pair {i}: turned by {rotation_angle_deg(R):.1f} deg; register's error "
         f"{rotation_angle_deg(r.R.T @ R):.2f} deg, {100 * r.quality.inlier_fraction:.0f} % inliers"
@@ -281,8 +280,9 @@ def _share(errors) -> str:
     return f"{100 * (np.array(errors) < 2).mean():.0f} %" if len(errors) else ""
 
 
-def big_scan(folder: Path, checkpoint: Path, source_points: int = 1_000_000, target_points: int = 800_000):
-    """A 1,000,000-point source against an 800,000-point target: `register --rigid` from the shell.
+def big_scan(folder: Path, source_points: int = 1_000_000, target_points: int = 800_000):
+    """A 1,000,000-point source against an 800,000-point target: `register --rigid` (the default,
+    no network) from the shell.
 
     The example toilet mesh (millimetres) sampled twice independently, the target moved by a
     known motion, both written as binary PLY; the command runs in a fresh process whose wall time
@@ -313,8 +313,6 @@ def big_scan(folder: Path, checkpoint: Path, source_points: int = 1_000_000, tar
         str(folder / "source.ply"),
         str(folder / "target.ply"),
         "--rigid",
-        "--checkpoint",
-        str(checkpoint),
         "--out",
         str(folder / "moved.ply"),
         "--transform",
@@ -869,13 +867,13 @@ def main() -> None:
     if a.threads:
         torch.set_num_threads(a.threads)
     if a.picture:
-        print(picture(a.picture, a.checkpoint))
+        print(picture(a.picture))
         return
     if a.summarise:
         print(summary_table(a.summarise))
         return
     if a.big:
-        big = big_scan(a.big, a.checkpoint)
+        big = big_scan(a.big)
         print(big.pop("printed"))
         print(json.dumps(big, indent=1))
         if a.out:
