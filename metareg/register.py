@@ -1,16 +1,16 @@
-"""Register your own clouds: a trained model's flow or rigid motion, in the input's own units.
+"""Register your own clouds: a rigid motion searched over SO(3), or a model's flow, in the input's units.
 
     result = register(source (N, 3), target (M, 3), rigid=True)
     result.R (3, 3), result.t (3,), result.warped (N, 3), result.quality.inlier_fraction
 
-What happens between the user's arrays and the model:
+What happens between the user's arrays and the result:
 
 1. Normalise. Both clouds are moved by ONE similarity transform x -> (x - c) * s, with c the
    source centroid and s from its robust radius (:func:`metareg.data.posed.register_frame`),
    the frame the tool model was trained in.
-2. Sample. The model takes ``config.train.num_points`` points per cloud; that many are drawn
-   from each cloud (without repetition when there are enough, with repetition and a warning when
-   not).
+2. Sample (when a network takes part). The model takes ``config.train.num_points`` points per
+   cloud; that many are drawn from each cloud (without repetition when there are enough, with
+   repetition and a warning when not).
 3. Flow mode (``rigid=False``): the flow predicted at the sampled source points is carried to
    every source point by inverse-distance weighting of its 3 nearest sampled points; several
    samplings are averaged for large clouds.
@@ -145,7 +145,8 @@ class RegistrationResult:
         R (3, 3), t (3,), transform (4, 4): rigid mode, the motion x -> R x + t.
         iterations: rigid mode, network applications used; converged: whether the last update was
             below the tolerance.
-        network_R, network_t: rigid mode, the motion after the network iterations alone.
+        network_R, network_t: rigid mode, the motion after the network iterations alone (without
+            the network: the centroids on each other, where its iterations would have started).
         refine: 'icp' or 'none'; start: which start the kept polish came from ('network',
             'centroids', 'identity', a screened hypothesis 'rotation k' / 'principal axes k', or
             'network from ...' one of them); icp_iterations: ICP iterations of the kept polish.
