@@ -56,6 +56,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from metareg.core.baselines import icp as torch_icp
 from metareg.data.modelnet import euler_to_matrix
@@ -542,11 +543,9 @@ def overlap_study(pairs: int, checkpoint: Path, conditions, turns=(0.0, 5.0, 15.
 
 
 def _axis_angle(axis, degrees: float) -> np.ndarray:
-    """The rotation by ``degrees`` about ``axis`` (Rodrigues)."""
-    k = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    a = np.radians(degrees)
-    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+    """The rotation by ``degrees`` about ``axis``."""
+    k = np.asarray(axis, dtype=float)
+    return Rotation.from_rotvec(np.radians(degrees) * k / np.linalg.norm(k)).as_matrix()
 
 
 def _robust_cost(src: np.ndarray, tgt: np.ndarray):

@@ -81,6 +81,7 @@ __all__ = [
     "normalisation",
     "default_inlier_threshold",
     "resolve_checkpoint",
+    "uses_network",
     "POOR_INLIER_FRACTION",
 ]
 
@@ -210,6 +211,14 @@ def _subset(x: np.ndarray, max_points: int, rng: np.random.Generator) -> np.ndar
     return x if len(x) <= max_points else x[rng.choice(len(x), max_points, replace=False)]
 
 
+def uses_network(network: bool | None, rigid: bool, refine: str, model_given: bool) -> bool:
+    """Whether a registration uses the network: ``network`` when given, else exactly when a model
+    or checkpoint is given (``model_given``) or the mode needs one (flow mode, ``refine='none'``)."""
+    if network is not None:
+        return bool(network)
+    return model_given or not (rigid and refine == "icp")
+
+
 def resolve_checkpoint(checkpoint: str | os.PathLike | None = None) -> Path:
     """The checkpoint to use: the one given, else the shipped default, else a clear error."""
     if checkpoint is not None:
@@ -312,8 +321,7 @@ def register(
         raise ValueError(f"iterations must be at least 1, got {iterations}.")
     if inlier_threshold is not None and not inlier_threshold > 0:
         raise ValueError(f"inlier_threshold must be positive, got {inlier_threshold}.")
-    if network is None:
-        network = model is not None or checkpoint is not None or not (rigid and refine == "icp")
+    network = uses_network(network, rigid, refine, model is not None or checkpoint is not None)
     if not network and not (rigid and refine == "icp"):
         raise ValueError(
             "network=False needs rigid=True and refine='icp': without the network only the search "

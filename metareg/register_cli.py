@@ -16,7 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .register import DEFAULT_CHECKPOINT, INLIER_SHARE, PAPER_CHECKPOINT, register, resolve_checkpoint
+from .register import (
+    DEFAULT_CHECKPOINT,
+    INLIER_SHARE,
+    PAPER_CHECKPOINT,
+    register,
+    resolve_checkpoint,
+    uses_network,
+)
 
 __all__ = ["add_parser", "run", "EXIT_POOR"]
 
@@ -131,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.min_inliers is not None and not 0 <= args.min_inliers <= 1:
         raise ValueError(f"--min-inliers must be a share between 0 and 1, got {args.min_inliers}.")
-    network = args.network or args.checkpoint is not None or not (rigid and args.refine == "icp")
+    network = uses_network(args.network or None, rigid, args.refine, args.checkpoint is not None)
     # fail before reading large files
     checkpoint = resolve_checkpoint(args.checkpoint) if network else None
     src = read_points(args.source, args.mesh_points, args.seed, args.drop_nonfinite)
