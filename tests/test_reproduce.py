@@ -86,9 +86,9 @@ def test_seeds_verdict_shipping_and_reuse_of_shipped_models(tmp_path, monkeypatc
 
 
 @pytest.mark.slow
-def test_a_resumed_run_reports_the_seconds_of_all_its_sessions(tmp_path):
+def test_a_resumed_run_reports_the_seconds_of_all_its_processes(tmp_path):
     # reproduce's tables print each run's training seconds; for a run resumed in this invocation
-    # they are the whole run's (the logs' count), not only this session's part.
+    # they are the whole run's (the logs' count), not only this process's part.
     from metareg.engine.checkpoint import save_checkpoint
     from metareg.engine.train import Trainer
     from metareg.reproduce.runner import Reproduction
@@ -99,7 +99,7 @@ def test_a_resumed_run_reports_the_seconds_of_all_its_sessions(tmp_path):
     train, val, _ = r.data(r.p.shapes, config)
     Trainer(config, train, out, progress=False).fit(steps=config.train.steps - 2)  # an interrupted run
     state = load_checkpoint(out / "checkpoint.pt")
-    state["seconds"] = 1e6  # as if the earlier sessions had taken that long
+    state["seconds"] = 1e6  # as if the earlier processes had taken that long
     save_checkpoint(out / "checkpoint.pt", state)
     r.model("f3d", r.p.shapes, config)
     info = r.trained[f"{r.p.shapes}/f3d"]

@@ -98,8 +98,8 @@ def test_resume_across_learning_rate_decays_gives_bit_identical_parameters(tmp_p
     assert training_seconds(rows) == seconds
 
 
-def test_training_seconds_sums_the_sessions_of_old_logs():
-    # Logs from before the clock was kept in the checkpoint restart at 0 in every resumed session.
+def test_training_seconds_sums_the_processes_of_old_logs():
+    # Logs from before the clock was kept in the checkpoint restart at 0 in every process of a resumed run.
     rows = [{"seconds": s} for s in (10.0, 20.0, 30.0, 4.0, 8.0, 2.0)]
     assert training_seconds(rows) == [10.0, 20.0, 30.0, 34.0, 38.0, 40.0]
 
