@@ -129,37 +129,45 @@ def test_naive_baseline_has_the_same_gradients_with_padded_balls():
         torch.testing.assert_close(g, grads[1][name], rtol=1e-7, atol=1e-9, msg=name)
 
 
-#: Counts the minor page faults of 5 reuses of a freed 64 MB block, in a process of its own so
-#: that no earlier test's heap enters the count; prints "faults pages".
-_REFAULTS = """
-import resource, torch
+#: Frees a written 64 MB block and prints how many bytes of resident memory that gave back to the
+#: system, in a process of its own so that no earlier test's heap enters it. With argv[1] ==
+#: "keep" it calls keep_freed_memory first.
+_RETURNED = """
+import os, sys, torch
 from metareg.engine.train import keep_freed_memory
 
-assert keep_freed_memory()
-pages = 64 * 2**20 // resource.getpagesize()
+if sys.argv[1] == "keep":
+    assert keep_freed_memory()
+
+def resident():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
 for _ in range(2):
     torch.ones(16 * 2**20)  # first touches: the heap grows to hold it
-before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(5):
-    torch.ones(16 * 2**20)  # 64 MB, written, freed
-print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before, pages)
+block = torch.ones(16 * 2**20)  # 64 MB, written
+held = resident()
+del block
+print(held - resident())
 """
 
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's malloc only")
-def test_keep_freed_memory_stops_refaulting_large_blocks():
-    # A freed 64 MB block comes back without page faults: glibc would unmap and refault it, 5
-    # blocks' worth of faults for 5 reuses (81925 for 16384-page blocks). A fresh process keeps
-    # its block from the first reuse on or from the second (0 or 16384 faults, seen both ways):
-    # less than two blocks' worth is allowed.
+def test_keep_freed_memory_keeps_freed_large_blocks_resident():
+    # glibc unmaps a freed block above 32 MB, so the next step faults all its pages in again;
+    # with the setting the freed block stays resident for reuse. (Counting the page faults of
+    # reuses instead is not deterministic: depending on where small allocations land, the heap
+    # may grow by a fresh block on the first few reuses before the free ones coalesce.)
     import subprocess
     import sys
 
-    out = subprocess.run(
-        [sys.executable, "-c", _REFAULTS], check=True, capture_output=True, text=True, timeout=120
-    ).stdout
-    faults, pages = map(int, out.split())
-    assert faults < 2 * pages, f"{faults} page faults for 5 reuses of a {pages}-page block"
+    def returned(mode):
+        command = [sys.executable, "-c", _RETURNED, mode]
+        return int(subprocess.run(command, check=True, capture_output=True, text=True, timeout=120).stdout)
+
+    block = 64 * 2**20
+    assert returned("default") > block // 2, "glibc kept the block anyway: the test tests nothing"
+    assert returned("keep") < block // 8
 
 
 @pytest.mark.slow  # times training steps
