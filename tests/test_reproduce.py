@@ -107,6 +107,15 @@ def test_a_resumed_run_reports_the_seconds_of_all_its_processes(tmp_path):
     assert 1e6 < info["train_seconds"] < 1e6 + 600
 
 
+def test_results_name_files_in_the_repository_relative_to_its_root(tmp_path):
+    from metareg.reproduce.runner import PRETRAINED, shown_path
+
+    shipped = PRETRAINED / "long" / "synthshapes40" / "meta_v128.pt"
+    assert shown_path(shipped) == "metareg/pretrained/long/synthshapes40/meta_v128.pt"
+    outside = tmp_path / "runs" / "checkpoint.pt"
+    assert shown_path(outside) == str(outside)  # outside the repository: as given
+
+
 def test_the_compute_note_counts_in_the_singular_and_the_plural():
     # tables used to say "1 threads"
     from metareg.reproduce.runner import _count

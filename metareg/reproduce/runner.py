@@ -26,6 +26,18 @@ from .presets import REPRO_PRESETS
 
 #: Where shipped weights live: metareg/pretrained/<preset's shipped>/<dataset>/<run>.pt.
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
+#: The folder holding the package; results name files under it relative to it.
+REPOSITORY = PRETRAINED.parents[1]
+
+
+def shown_path(path: Path) -> str:
+    """``path`` as a results file records it: relative to the repository root where it lies
+    inside the repository (a shipped model, say), so that a committed table names no folder of
+    one machine; as given otherwise."""
+    try:
+        return str(Path(path).resolve().relative_to(REPOSITORY))
+    except ValueError:
+        return str(path)
 
 
 def _count(n: int, one: str, many: str | None = None) -> str:
@@ -167,7 +179,7 @@ class Reproduction:
                 print(f"[{run}] reusing the shipped model {shipped} ({state['step']} steps)", flush=True)
                 self.trained[f"{dataset}/{run}"] = {
                     "steps": state["step"],
-                    "checkpoint": str(shipped),
+                    "checkpoint": shown_path(shipped),
                     "reused": "shipped",
                     "train_seconds": state.get("extra", {}).get("train_seconds"),
                 }
@@ -180,7 +192,7 @@ class Reproduction:
                     print(f"[{run}] reusing {ckpt} ({state['step']} steps)", flush=True)
                     self.trained[f"{dataset}/{run}"] = {
                         "steps": state["step"],
-                        "checkpoint": str(ckpt),
+                        "checkpoint": shown_path(ckpt),
                         "reused": True,
                         "train_seconds": _logged_seconds(out / "train.csv"),
                     }
@@ -212,7 +224,7 @@ class Reproduction:
             "steps": trainer.step,
             # the whole run's seconds, over every process of a resumed one (as the logs count them)
             "train_seconds": round(trainer.seconds, 1),
-            "checkpoint": str(ckpt),
+            "checkpoint": shown_path(ckpt),
             "final_train_row": {k: v for k, v in last.items() if k != "val"},
             "final_val": last.get("val"),
         }
