@@ -64,6 +64,7 @@ from metareg.data.synthshapes import make_mesh
 from metareg.engine.checkpoint import load_model
 from metareg.refine import alignment_quality, rotation_angle_deg
 from metareg.register import DEFAULT_CHECKPOINT, default_inlier_threshold, register
+from metareg.reproduce.runner import shown_path
 
 CONDITIONS = ("clean", "gd", "di", "po")
 #: The same pairs turned by uniformly random rotations of all of SO(3) instead of +-45 degrees.
@@ -778,15 +779,6 @@ def _cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
-def _repository_path(path: Path) -> str:
-    """``path`` relative to the repository when it lies inside it (records name no machine's folders)."""
-    root = Path(__file__).resolve().parent.parent
-    try:
-        return str(Path(path).resolve().relative_to(root))
-    except ValueError:
-        return str(path)
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pairs", type=int, default=100, help="pairs per condition (default 100)")
@@ -918,7 +910,7 @@ def main() -> None:
     if a.out:
         a.out.mkdir(parents=True, exist_ok=True)
         meta = {
-            "checkpoint": _repository_path(a.checkpoint),
+            "checkpoint": shown_path(a.checkpoint),
             "pairs": a.pairs,
             "machine": f"{_cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, "
             f"{torch.get_num_threads()} threads",
