@@ -190,20 +190,50 @@ def test_flyingshapes_flow_lands_on_frame_2(flyingshapes):
     assert np.median(np.abs(z["color1"][m][close] - z["color2"][j[close]]).sum(1)) < 0.05
 
 
-def test_kittilike_format_and_flow():
-    z = make_kittilike_scene(np.random.default_rng(0), beams=32)
+@pytest.mark.parametrize("construction", ["flow", "sweeps"])
+def test_kittilike_format_and_flow(construction):
+    z = make_kittilike_scene(np.random.default_rng(0), beams=32, construction=construction)
     assert sorted(z) == ["gt", "pos1", "pos2"]
     assert z["pos1"].dtype == np.float32 and z["gt"].shape == z["pos1"].shape and len(z["pos2"]) > 1000
     assert z["pos1"][:, 1].min() > -1.73 + 1e-3  # the road is removed
-    assert (z["pos1"][:, 2] < 35).all()
+    assert (z["pos1"][:, 2] < 35).all() and (z["pos2"][:, 2] < 35).all()
     tree = cKDTree(z["pos2"])
     assert np.median(tree.query(z["pos1"] + z["gt"])[0]) < np.median(tree.query(z["pos1"])[0])
 
 
-def test_kittilike_read_back(tmp_path):
-    root = generate_kittilike(tmp_path, n_train=0, n_test=1, beams=16, workers=1)
+def test_kittilike_frame_2_is_frame_1_moved_by_the_flow():
+    """The default construction, as FlowNet3D's KITTI files: before the loader samples, frame 2
+    holds frame 1's points moved by their flow, point for point; the two-sweep construction of the
+    same scene has the same frame 1 and shares no point with it."""
+    flow = make_kittilike_scene(np.random.default_rng([0, 1, 0]), beams=16)
+    sweeps = make_kittilike_scene(np.random.default_rng([0, 1, 0]), beams=16, construction="sweeps")
+    p1, p2, gt = flow["pos1"], flow["pos2"], flow["gt"]
+    assert p2.shape == p1.shape and np.array_equal(p2, p1 + gt)
+    assert np.percentile(np.linalg.norm(gt, axis=1), 90) > 0.3  # the scene moves: pos2 is not pos1
+    # the same sweep as frame 1 of the other construction (less the points beyond 35 m in frame 2)
+    assert cKDTree(sweeps["pos1"]).query(p1)[0].max() == 0
+    assert len(sweeps["pos1"]) - len(p1) < 0.05 * len(p1)
+    moved = sweeps["pos1"] + sweeps["gt"]
+    assert (cKDTree(sweeps["pos2"]).query(moved)[0] < 1e-3).mean() < 0.01
+    with pytest.raises(ValueError, match="construction must be one of flow, sweeps, got 'stereo'"):
+        make_kittilike_scene(np.random.default_rng(0), beams=16, construction="stereo")
+
+
+@pytest.mark.parametrize("construction", ["flow", "sweeps"])
+def test_kittilike_read_back(tmp_path, construction):
+    root = generate_kittilike(tmp_path, n_train=0, n_test=1, beams=16, workers=1, construction=construction)
+    z = np.load(os.path.join(root, "test", "000000.npz"))
     ds = KITTISceneFlowNpz(os.path.join(root, "test"), num_points=4096)
-    assert ds[0]["source"].shape == (4096, 3) and ds[0]["mask"].all()
+    item = ds[0]
+    assert item["source"].shape == (4096, 3) and item["mask"].all()
+    # each frame sampled on its own (padded by repetition: these scans hold fewer than 4096 points)
+    assert cKDTree(z["pos2"]).query(item["target"].numpy())[0].max() == 0
+    warped = (item["source"] + item["flow"]).numpy()
+    landed = cKDTree(z["pos2"]).query(warped)[0] < 1e-5
+    if construction == "flow":
+        assert landed.all() and not torch.equal(item["target"], item["source"] + item["flow"])
+    else:
+        assert landed.mean() < 0.01
 
 
 def test_scene_flow_picture(flyingshapes, tmp_path):
@@ -245,8 +275,8 @@ def test_generated_by_the_data_script_is_not_generated_again(tmp_path, monkeypat
 
     monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
     # 1 test scan is not the default 50: the set has a folder of its own, where asking for it finds it
-    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 1)) == tmp_path / "kittilike_0x1"
-    assert (tmp_path / "kittilike_0x1" / ".complete").read_text() == "0 1 0\n"
+    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 1)) == tmp_path / "kittilike_flow_0x1"
+    assert (tmp_path / "kittilike_flow_0x1" / ".complete").read_text() == "0 1 0\n"
 
 
 def test_a_set_generated_again_replaces_the_old_one_and_an_interrupted_run_leaves_it(tmp_path, monkeypatch):
@@ -256,7 +286,7 @@ def test_a_set_generated_again_replaces_the_old_one_and_an_interrupted_run_leave
     rewritten files and was trusted)."""
     from metareg.data import named
 
-    folder = tmp_path / "kittilike_0x1"
+    folder = tmp_path / "kittilike_flow_0x1"
     named.generate_embedded("kittilike", folder, 0, 2, workers=1)
     assert sorted(p.name for p in (folder / "test").iterdir()) == ["000000.npz", "000001.npz"]
     script = _data_script()
@@ -290,11 +320,11 @@ def test_a_set_of_another_seed_never_stands_in_for_the_commands_set(tmp_path, mo
     script = _data_script()
     args = ["--root", str(tmp_path), "--only", "kittilike", "--lidar-train", "0", "--workers", "1"]
     assert script.main([*args, "--lidar-test", "1", "--seed", "1"]) == 0
-    assert (tmp_path / "kittilike_0x1_seed1" / ".complete").read_text() == "0 1 1\n"
-    assert not (tmp_path / "kittilike_0x1").exists() and not (tmp_path / "kittilike").exists()
+    assert (tmp_path / "kittilike_flow_0x1_seed1" / ".complete").read_text() == "0 1 1\n"
+    assert not (tmp_path / "kittilike_flow_0x1").exists() and not (tmp_path / "kittilike_flow").exists()
     for sizes, seed, folder in (
-        ((0, 50), 2, "kittilike_seed2"),
-        (None, 1, "kittilike_seed1"),
+        ((0, 50), 2, "kittilike_flow_seed2"),
+        (None, 1, "kittilike_flow_seed1"),
         ((2, 1), 1, "synthshapes40_2x1_seed1"),
     ):
         name = "kittilike" if folder.startswith("kittilike") else "synthshapes40_posed"
@@ -304,7 +334,7 @@ def test_a_set_of_another_seed_never_stands_in_for_the_commands_set(tmp_path, mo
         raise AssertionError("ensure_embedded generated a set that was already there")
 
     monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
-    default = tmp_path / "kittilike"
+    default = tmp_path / "kittilike_flow"
     default.mkdir()
     named.mark_complete(default, 0, 50, seed=1)  # e.g. a seed-1 set moved there by hand
     with pytest.raises(ValueError, match=r"kittilike.*generated with seed 1, but reproductions read seed 0"):
@@ -313,7 +343,9 @@ def test_a_set_of_another_seed_never_stands_in_for_the_commands_set(tmp_path, mo
     (default / ".complete").write_text("0 50\n")  # an older marker: seed 0
     assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50)) == default
     (default / ".complete").write_text("0 fifty\n")
-    with pytest.raises(ValueError, match=r"kittilike/\.complete should hold '<train> <test> \[<seed>\]'"):
+    with pytest.raises(
+        ValueError, match=r"kittilike_flow/\.complete should hold '<train> <test> \[<seed>\]'"
+    ):
         named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50))
 
 
@@ -337,9 +369,9 @@ def test_two_processes_generate_an_embedded_set_once(tmp_path):
         f"    os.write({arrived_w}, b'x')\n"
         "    with real_lock(folder):\n"
         "        yield\n"
-        "def gated(folder, n_train, n_test):\n"
+        "def gated(folder, n_train, n_test, **kw):\n"
         f"    os.read({go_r}, 1)\n"
-        "    return real(folder, n_train=n_train, n_test=n_test, beams=16, workers=1)\n"
+        "    return real(folder, n_train=n_train, n_test=n_test, beams=16, workers=1, **kw)\n"
         "n._generation_lock, d.generate_kittilike = lock, gated\n"
         f"n.ensure_embedded('kittilike', {str(tmp_path)!r}, sizes=(0, 1))\n"
     )
@@ -369,7 +401,7 @@ def test_two_processes_generate_an_embedded_set_once(tmp_path):
                 p.kill()
     assert all(p.returncode == 0 for p in procs)
     assert sum("generating the embedded kittilike" in out for out in outputs) == 1
-    assert len(list((tmp_path / "kittilike_0x1").rglob("*.npz"))) == 1
+    assert len(list((tmp_path / "kittilike_flow_0x1").rglob("*.npz"))) == 1
 
 
 def test_a_set_of_other_sizes_is_refused_not_used(tmp_path, monkeypatch):
@@ -382,13 +414,38 @@ def test_a_set_of_other_sizes_is_refused_not_used(tmp_path, monkeypatch):
 
     from metareg.data import named
 
-    (tmp_path / "kittilike").mkdir()
-    named.mark_complete(tmp_path / "kittilike", 0, 2)
+    (tmp_path / "kittilike_flow").mkdir()
+    named.mark_complete(tmp_path / "kittilike_flow", 0, 2)
     monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
-    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 2)) == tmp_path / "kittilike"
-    assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike"  # no sizes: any
+    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 2)) == tmp_path / "kittilike_flow"
+    assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike_flow"  # no sizes: any
     with pytest.raises(ValueError, match=r"kittilike.*0 training / 2 test items, but 0 / 50 were asked"):
         named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50))
+
+
+def test_a_set_of_the_other_construction_is_never_read_in_its_place(tmp_path, monkeypatch):
+    """The two KITTI-like constructions have folders of their own, and neither is the folder
+    ``kittilike`` that earlier versions filled with the two-sweep scans: a data root holding such
+    a set, complete and of the default sizes, gets the flow construction generated beside it."""
+    from metareg.data import named
+
+    old = tmp_path / "kittilike"
+    old.mkdir()
+    named.mark_complete(old, 0, 50)
+    asked = []
+
+    def record(root, n_train, n_test, **kw):
+        asked.append(kw["construction"])
+        (Path(root) / "test").mkdir(parents=True)
+
+    monkeypatch.setattr("metareg.data.generate_kittilike", record)
+    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50)) == tmp_path / "kittilike_flow"
+    assert named.ensure_embedded("kittilike_sweeps", tmp_path, sizes=(0, 50)) == tmp_path / "kittilike_sweeps"
+    assert (
+        named.ensure_embedded("kittilike_sweeps", tmp_path, sizes=(0, 2)) == tmp_path / "kittilike_sweeps_0x2"
+    )
+    assert asked == ["flow", "sweeps", "sweeps"]
+    assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike_flow"  # now there
 
 
 def test_sets_of_other_sizes_lie_beside_the_default_one(tmp_path, monkeypatch):
@@ -400,13 +457,13 @@ def test_sets_of_other_sizes_lie_beside_the_default_one(tmp_path, monkeypatch):
     def must_not_run(*a, **k):
         raise AssertionError("ensure_embedded generated a set that was already there")
 
-    for folder, sizes in (("kittilike", (0, 50)), ("kittilike_0x2", (0, 2))):
+    for folder, sizes in (("kittilike_flow", (0, 50)), ("kittilike_flow_0x2", (0, 2))):
         (tmp_path / folder).mkdir()
         named.mark_complete(tmp_path / folder, *sizes)
     monkeypatch.setattr("metareg.data.generate_kittilike", must_not_run)
-    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 2)) == tmp_path / "kittilike_0x2"
-    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50)) == tmp_path / "kittilike"
-    assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike"
+    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 2)) == tmp_path / "kittilike_flow_0x2"
+    assert named.ensure_embedded("kittilike", tmp_path, sizes=(0, 50)) == tmp_path / "kittilike_flow"
+    assert named.ensure_embedded("kittilike", tmp_path) == tmp_path / "kittilike_flow"
     # the posed shapes are the same set as synthshapes40, in the same folder
     assert named.embedded_folder("synthshapes40_posed", tmp_path, (2, 1)) == tmp_path / "synthshapes40_2x1"
     assert named.embedded_folder("flyingshapes3d", tmp_path, (200, 50)) == tmp_path / "flyingshapes3d"

@@ -2,11 +2,16 @@
 
     train, val, test = splits("synthshapes40", root="data")
 
-Embedded sets (generated into ``root/<name>`` on first use, deterministic by seed; a set of other
-than its default sizes into ``root/<name>_<train>x<test>``, one of a generator seed other than 0
+Embedded sets (generated into ``root/<folder>`` on first use, deterministic by seed; a set of other
+than its default sizes into ``root/<folder>_<train>x<test>``, one of a generator seed other than 0
 into ``..._seed<N>``, see :func:`embedded_folder`):
 ``synthshapes40`` (ModelNet40's HDF5 layout), ``flyingshapes3d`` (FlowNet3D's FlyingThings3D
-npz), ``kittilike`` (FlowNet3D's kitti_rm_ground npz). Real sets read from ``root/<folder>``:
+npz), ``kittilike`` (FlowNet3D's kitti_rm_ground npz, frame 2 = frame 1's points moved by the
+flow, as in those files; folder ``kittilike_flow``) and ``kittilike_sweeps`` (the same format and
+scenes, frame 2 a second lidar sweep; folder ``kittilike_sweeps``). The KITTI-like folders are
+named by their construction, so that a set of the other construction, or of the single
+construction of earlier versions (which wrote the sweeps into ``kittilike``), is never read in its
+place. Real sets read from ``root/<folder>``:
 ``modelnet40`` (``modelnet40_ply_hdf5_2048``), ``flyingthings3d``
 (``data_processed_maxcut_35_20k_2k_8192``), ``kitti`` (``kitti_rm_ground``).
 
@@ -44,12 +49,24 @@ DATASETS = {
     "modelnet40_posed": ("posed", "modelnet40_ply_hdf5_2048", False),
     "flyingshapes3d": ("flyingthings", "flyingshapes3d", True),
     "flyingthings3d": ("flyingthings", "data_processed_maxcut_35_20k_2k_8192", False),
-    "kittilike": ("kitti", "kittilike", True),
+    # The KITTI-like scans in two constructions (metareg.data.kittilike): frame 2 = frame 1's
+    # points moved by the flow (as FlowNet3D's KITTI files are built; what Table 5 reads), or a
+    # second lidar sweep sharing no point with frame 1 (harder than the paper's data).
+    "kittilike": ("kitti", "kittilike_flow", True),
+    "kittilike_sweeps": ("kitti", "kittilike_sweeps", True),
     "kitti": ("kitti", "kitti_rm_ground", False),
 }
 
 #: Default sizes of the embedded sets (per category for synthshapes40, scenes otherwise).
-EMBEDDED_SIZES = {"synthshapes40": (100, 25), "flyingshapes3d": (200, 50), "kittilike": (0, 50)}
+EMBEDDED_SIZES = {
+    "synthshapes40": (100, 25),
+    "flyingshapes3d": (200, 50),
+    "kittilike": (0, 50),
+    "kittilike_sweeps": (0, 50),
+}
+
+#: The construction of frame 2 (metareg.data.kittilike.CONSTRUCTIONS) of each KITTI-like set.
+KITTILIKE_CONSTRUCTION = {"kittilike": "flow", "kittilike_sweeps": "sweeps"}
 
 VAL_EVERY = 10
 
@@ -65,9 +82,10 @@ def embedded_folder(
 ) -> Path:
     """The folder of the embedded set ``name`` of ``sizes`` (train, test) under ``root``.
 
-    ``root/<name>`` holds the set of its default sizes (:data:`EMBEDDED_SIZES`; also where
-    ``sizes=None`` looks, whatever it holds); a set of other sizes has a folder of its own,
-    ``root/<name>_<train>x<test>``, so that one data root serves every preset: the tiny preset's
+    ``root/<folder>`` (the folder :data:`DATASETS` names) holds the set of its default sizes
+    (:data:`EMBEDDED_SIZES`; also where ``sizes=None`` looks, whatever it holds); a set of other
+    sizes has a folder of its own,
+    ``root/<folder>_<train>x<test>``, so that one data root serves every preset: the tiny preset's
     10 scenes, the quick preset's 200 and a 2000-scene set lie side by side instead of one being
     refused where another is. A default folder holding exactly the sizes asked for (one made by
     hand, or by earlier versions) is used as it is. A generator seed other than the commands' 0
@@ -110,7 +128,10 @@ def generate_embedded(name: str, folder: str | os.PathLike, n_train: int, n_test
         "synthshapes40": generate_synthshapes40,
         "flyingshapes3d": generate_flyingshapes3d,
         "kittilike": generate_kittilike,
+        "kittilike_sweeps": generate_kittilike,
     }[name]
+    if name in KITTILIKE_CONSTRUCTION:
+        kw = {**kw, "construction": KITTILIKE_CONSTRUCTION[name]}
     folder = Path(folder)
     part = folder.with_name(folder.name + ".partial")
     shutil.rmtree(part, ignore_errors=True)  # what an interrupted run left
