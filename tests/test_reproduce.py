@@ -123,3 +123,40 @@ def test_the_compute_note_counts_in_the_singular_and_the_plural():
     assert _count(1, "thread") == "1 thread" and _count(2, "thread") == "2 threads"
     assert _count(1, "process", "processes") == "1 process"
     assert _count(4, "process", "processes") == "4 processes"
+
+
+def test_table5_reports_both_kittilike_constructions(tmp_path, monkeypatch):
+    """Table 5 evaluates every method on the main KITTI-like set (frame 2 = frame 1's points moved,
+    the paper's data), beside the paper's rows, and again on the two-sweep scans in rows of their
+    own; the paper's numbers sit beside the main set's rows only."""
+    from metareg.core.meta import MetaRegistration
+    from metareg.reproduce import tables
+    from metareg.reproduce.runner import Reproduction
+
+    def scene_models(r):
+        cfg = r.config(meta=False, task="scenes")
+        return r.p.scenes, {name: (cfg, MetaRegistration(cfg)) for name in ("F3D", "ours")}
+
+    seen = []
+
+    def evaluate(self, predictor, dataset, config, num_points=None, batch=None, **kw):
+        seen.append((dataset, num_points, batch))
+        return {"epe": 0.5, "num_samples": 2}
+
+    monkeypatch.setattr(tables, "_scene_models", scene_models)
+    monkeypatch.setattr(Reproduction, "evaluate", evaluate)
+    paths = {"runs": tmp_path / "runs", "results": tmp_path / "res", "data_root": tmp_path / "data"}
+    out = reproduce("table5", "tiny", progress=False, **paths)
+    rows = list(out["table5"]["ours"])
+    sweeps = ", two lidar sweeps (beyond the paper)"
+    assert rows == [
+        "zero flow (beyond the paper)",
+        "ICP",
+        "F3D",
+        "ours",
+        "zero flow, two lidar sweeps (beyond the paper)",
+        *(name + sweeps for name in ("ICP", "F3D", "ours")),
+    ]
+    assert seen == [("kittilike", 512, 1)] * 4 + [("kittilike_sweeps", 512, 1)] * 4
+    md = (tmp_path / "res" / "tiny" / "table5.md").read_text()
+    assert "| F3D (paper) |" in md and f"F3D{sweeps} (paper)" not in md

@@ -35,6 +35,9 @@ class ReproductionPreset:
     # Folder under metareg/pretrained whose weights are reused (unless --retrain) for runs that are
     # not in the runs folder; `reproduce --ship` writes them there.
     shipped: str | None = None
+    # KITTI-style sets Table 5 also evaluates, each in rows of its own beside the paper's (the
+    # two-sweep KITTI-like scans, harder than the paper's data: metareg.data.kittilike)
+    lidar_extra: tuple[str, ...] = ()
 
 
 #: The `long` preset's rigid-shape models: the cpu preset with a flow embedding that sees every one of
@@ -82,7 +85,16 @@ LONG_SCENES = {
 LONG_SCENE_STEPS = 4500
 
 REPRO_PRESETS = {
-    "quick": ReproductionPreset("cpu", 600, 200, "synthshapes40", "flyingshapes3d", "kittilike", 8192),
+    "quick": ReproductionPreset(
+        "cpu",
+        600,
+        200,
+        "synthshapes40",
+        "flyingshapes3d",
+        "kittilike",
+        8192,
+        lidar_extra=("kittilike_sweeps",),
+    ),
     # What two CPU cores train in at most three hours per model, two models side by side (one
     # thread each; LONG_SHAPE_STEPS and LONG_SCENE_STEPS give the wall times). The learning study
     # (results/study/README.md) chose the flow embedding over all 64 centres of frame 2 (EPE -21 %
@@ -104,6 +116,7 @@ REPRO_PRESETS = {
         scene_steps=LONG_SCENE_STEPS,
         scene_lr_decay_steps=LONG_SCENE_STEPS // 6,
         shipped="long",
+        lidar_extra=("kittilike_sweeps",),
     ),
     "paper": ReproductionPreset(
         "paper", 100_000, 20_000, "modelnet40", "flyingthings3d", "kitti", 16384, nsfp_iterations=1000
@@ -117,8 +130,14 @@ REPRO_PRESETS = {
         "kittilike",
         512,
         # at least 10 training scenes: every 10th is held out for validation
-        sizes={"synthshapes40": (2, 1), "flyingshapes3d": (10, 3), "kittilike": (0, 2)},
+        sizes={
+            "synthshapes40": (2, 1),
+            "flyingshapes3d": (10, 3),
+            "kittilike": (0, 2),
+            "kittilike_sweeps": (0, 2),
+        },
         eval_limit=8,
         nsfp_iterations=5,
+        lidar_extra=("kittilike_sweeps",),
     ),
 }

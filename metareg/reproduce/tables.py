@@ -186,29 +186,56 @@ def kitti_config(config: Config, num_points: int) -> Config:
     )
 
 
+#: How frame 2 of each KITTI-style set is built (Table 5's notes) and the label of its rows where
+#: it is not the preset's main set.
+_LIDAR = {
+    "kitti": ("frame 2 = frame 1's points moved by the true flow, from KITTI's disparity and flow", None),
+    "kittilike": ("frame 2 = frame 1's points moved by the true flow, as in FlowNet3D's KITTI files", None),
+    "kittilike_sweeps": (
+        "frame 2 a second lidar sweep from the moved sensor, sharing no point with frame 1 (the same "
+        "scenes and frame 1 as kittilike; harder than the paper's data)",
+        "two lidar sweeps",
+    ),
+}
+
+
 def _table5(r: Reproduction, started):
+    from ..core.baselines import icp_predictor, zero_flow_predictor
     from ..core.meta import MetaRegistration
 
     ds_train, models = _scene_models(r)
-    ds = r.p.lidar
     n = r.p.kitti_points
-    from ..core.baselines import icp_predictor, zero_flow_predictor
-
-    kcfg = kitti_config(models["F3D"][0], n)
-    rows = {
-        "zero flow (beyond the paper)": r.evaluate(zero_flow_predictor(), ds, kcfg, num_points=n, batch=1)
-    }
-    rows["ICP"] = r.evaluate(icp_predictor(), ds, kcfg, num_points=n, batch=1)
+    kitti = {}
     for name in ("F3D", "ours"):
         cfg, model = models[name]
-        kcfg = kitti_config(cfg, n)
-        big = MetaRegistration(kcfg).to(r.device)
+        big = MetaRegistration(kitti_config(cfg, n)).to(r.device)
         big.load_state_dict(model.state_dict())  # geometry changed, weights identical
-        rows[name] = r.evaluate(model_predictor(big), ds, kcfg, num_points=n, batch=1)
-    notes = [
-        f"data: {ds} (FlowNet3D kitti_rm_ground npz), {n} points per frame, batch 1, no fine-tuning",
-        f"models: the Table 4 models trained on {ds_train}; set-conv centre counts scaled by the point count",
-    ]
+        kitti[name] = (kitti_config(cfg, n), big)
+    rows, notes = {}, []
+    for ds in (r.p.lidar, *r.p.lidar_extra):
+        built, label = _LIDAR.get(ds, ("", None))
+        # rows of an extra set: '<method>, <label> (beyond the paper)'
+        extra = ds != r.p.lidar
+        suffix = f", {label or ds}" if extra else ""
+        beyond = " (beyond the paper)" if extra else ""
+        kcfg = kitti["F3D"][0]
+        rows[f"zero flow{suffix} (beyond the paper)"] = r.evaluate(
+            zero_flow_predictor(), ds, kcfg, num_points=n, batch=1
+        )
+        rows[f"ICP{suffix}{beyond}"] = r.evaluate(icp_predictor(), ds, kcfg, num_points=n, batch=1)
+        for name, (cfg, model) in kitti.items():
+            rows[f"{name}{suffix}{beyond}"] = r.evaluate(
+                model_predictor(model), ds, cfg, num_points=n, batch=1
+            )
+        rows_of = f"rows '{label or ds}': " if extra else ""
+        notes.append(
+            f"{rows_of}data: {ds} (FlowNet3D kitti_rm_ground npz" + (f"; {built}" if built else "") + f"), "
+            f"{n} points per frame, each frame sampled on its own (padded by repetition where a scan "
+            "has fewer), batch 1, no fine-tuning"
+        )
+    notes.append(
+        f"models: the Table 4 models trained on {ds_train}; set-conv centre counts scaled by the point count"
+    )
     return r.write("table5", rows, notes, started)
 
 
