@@ -31,6 +31,9 @@ __all__ = [
     "parameter_names",
     "tiny_parameters",
     "check_parameters",
+    "exercises",
+    "check_quotes",
+    "at_defaults",
     "load_or_reproduce",
     "noisy_pairs",
     "relative_output",
@@ -207,6 +210,59 @@ def tiny_parameters(notebook: str | os.PathLike) -> dict:
     if not isinstance(data, dict):
         raise ValueError(f"{path} must be a mapping of parameter names to values.")
     return data
+
+
+def exercises(notebook: str | os.PathLike) -> dict[int, dict | str]:
+    """The "Try it" exercises of a notebook (``configs/exercises/<stem>.yaml`` beside it), {} if none.
+
+    Exercise number -> the parameters it changes (a mapping, run over the tiny configuration by
+    the tests), or the string ``"cell"`` when it is a short cell of the chapter itself, tagged
+    ``exercise-<number>``, which runs with the chapter.
+    """
+    import yaml
+
+    notebook = Path(notebook)
+    path = notebook.parent / "configs" / "exercises" / f"{notebook.stem}.yaml"
+    if not path.is_file():
+        return {}
+    data = yaml.safe_load(path.read_text()) or {}
+    bad = {
+        k: v for k, v in data.items() if not isinstance(k, int) or not (isinstance(v, dict) or v == "cell")
+    }
+    if not isinstance(data, dict) or bad:
+        raise ValueError(f"{path}: each exercise number must map to parameters or 'cell', got {bad}.")
+    return dict(sorted(data.items()))
+
+
+def check_quotes(quotes: list[tuple[str, str]], at_defaults: bool = True) -> None:
+    """Check the numbers a chapter's reading quotes against what the chapter computed or read.
+
+    quotes: (the text as the reading quotes it, the value formatted the same way), e.g.
+    ``("1.1133", f"{epe:.4f}")``. The reading describes the defaults, so with ``at_defaults``
+    False (a tiny configuration, an exercise) nothing is checked. Raises AssertionError naming
+    every quote that no longer holds.
+    """
+    if not at_defaults:
+        return
+    stale = [f"{shown} (now {value})" for shown, value in quotes if shown != value]
+    assert not stale, "the reading quotes numbers the chapter no longer gives: " + ", ".join(stale)
+
+
+def at_defaults(
+    chapter: str, namespace: dict, ignore: tuple[str, ...] = ("data_root", "runs", "device")
+) -> bool:
+    """Whether every parameter of a chapter (``notebooks/<chapter>.ipynb``) still holds the default
+    written in its ``parameters`` cell, in ``namespace`` (the kernel's ``globals()``): what the
+    readings describe. Call it before any cell rewrites a parameter. Parameters in ``ignore``
+    (where data and runs live, the device) change no number a reading quotes."""
+    nb = json.loads((repo_root() / "notebooks" / f"{chapter}.ipynb").read_text())
+    for node in ast.parse(_parameters_source(nb, chapter)).body:
+        if isinstance(node, (ast.Assign, ast.AnnAssign)):
+            target = node.targets[0] if isinstance(node, ast.Assign) else node.target
+            if isinstance(target, ast.Name) and target.id not in ignore:
+                if namespace.get(target.id) != ast.literal_eval(node.value):
+                    return False
+    return True
 
 
 def check_parameters(notebook: str | os.PathLike, parameters: dict) -> None:

@@ -183,10 +183,12 @@ def read_log(path: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 def plot_training_curves(run_dirs, labels=None, terms=("flow", "cycle", "recon", "kl")):
-    """Loss terms and EPE over steps of one or more training runs (``train.csv``, ``val.csv``).
+    """Loss terms and EPE over steps of one or more training runs.
 
-    Left: the loss terms of each run (log scale). Right: training-batch EPE (thin) and validation
-    EPE (markers) of each run.
+    Each entry of ``run_dirs`` is a run folder (its ``train.csv`` and ``val.csv``) or the path of
+    a shipped model without its suffix (``metareg/pretrained/long/synthshapes40/meta_v128``: its
+    ``meta_v128.train.csv`` and ``meta_v128.val.csv``). Left: the loss terms of each run (log
+    scale). Right: training-batch EPE (thin) and validation EPE (markers) of each run.
     """
     plt = _plt()
     if isinstance(run_dirs, (str, os.PathLike)):
@@ -195,7 +197,13 @@ def plot_training_curves(run_dirs, labels=None, terms=("flow", "cycle", "recon",
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 3.8))
     styles = ["-", "--", ":", "-."]
     for k, (d, lab) in enumerate(zip(run_dirs, labels)):
-        train, val = read_log(Path(d) / "train.csv"), read_log(Path(d) / "val.csv")
+        d = Path(d)
+        logs = (
+            (d / "train.csv", d / "val.csv")
+            if d.is_dir()
+            else (d.with_name(d.name + ".train.csv"), d.with_name(d.name + ".val.csv"))
+        )
+        train, val = read_log(logs[0]), read_log(logs[1])
         if not train:
             continue
         for j, t in enumerate(x for x in terms if x in train):

@@ -14,7 +14,10 @@ from pathlib import Path
 import pytest
 
 from metareg.notebooks import (
+    at_defaults,
     check_parameters,
+    check_quotes,
+    exercises,
     kernel_environment,
     main,
     notebooks,
@@ -26,6 +29,12 @@ from metareg.notebooks import (
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = notebooks(ROOT / "notebooks")
 BUILD = ROOT / "notebooks" / "build"
+EXERCISES = [
+    (notebook, number, change)
+    for notebook in NOTEBOOKS
+    for number, change in exercises(notebook).items()
+    if isinstance(change, dict)
+]
 
 
 def test_ten_chapters():
@@ -51,6 +60,57 @@ def test_committed_stripped_with_golden_cells_only(notebook):
             assert "nbval-check-output" in tags and cell["outputs"], "a golden cell needs its output"
         else:
             assert not cell["outputs"], f"{notebook.name}: outputs committed in a non-golden cell"
+
+
+def _try_it(nb: dict) -> str:
+    """The markdown of a chapter's "Try it" section (the rest of its cell)."""
+    for cell in nb["cells"]:
+        if cell["cell_type"] == "markdown" and "## Try it" in "".join(cell["source"]):
+            return "".join(cell["source"]).split("## Try it", 1)[1]
+    return ""
+
+
+@pytest.mark.parametrize("notebook", [p for p in NOTEBOOKS if exercises(p)], ids=lambda p: p.stem)
+def test_every_exercise_is_a_parameter_change_or_a_cell(notebook):
+    """Each numbered "Try it" item is listed in configs/exercises/<chapter>.yaml, as parameters the
+    chapter defines or as a cell of the chapter tagged exercise-<number>."""
+    nb = json.loads(notebook.read_text())
+    numbered = [int(line.split(".")[0]) for line in _try_it(nb).splitlines() if line[:1].isdigit()]
+    listed = exercises(notebook)
+    assert numbered == list(listed), (
+        f"{notebook.name}: Try it has {numbered}, the exercises file {list(listed)}"
+    )
+    tags = {t for c in nb["cells"] for t in c["metadata"].get("tags", [])}
+    for number, change in listed.items():
+        if change == "cell":
+            assert f"exercise-{number}" in tags, f"{notebook.name}: no cell tagged exercise-{number}"
+        else:
+            check_parameters(notebook, change)
+
+
+def test_at_defaults_compares_with_the_parameters_cell(tmp_path, monkeypatch):
+    import nbformat
+
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [
+        nbformat.v4.new_code_cell(
+            "a = 1  # one\nb = [2, 3]\ndata_root = 'data'", metadata={"tags": ["parameters"]}
+        )
+    ]
+    (tmp_path / "notebooks").mkdir()
+    (tmp_path / "metareg").mkdir()
+    (tmp_path / "pyproject.toml").write_text("")
+    nbformat.write(nb, str(tmp_path / "notebooks" / "99_x.ipynb"))
+    monkeypatch.chdir(tmp_path)
+    assert at_defaults("99_x", {"a": 1, "b": [2, 3], "data_root": "elsewhere"})
+    assert not at_defaults("99_x", {"a": 1, "b": [2, 4], "data_root": "data"})
+
+
+def test_check_quotes_names_every_stale_number():
+    check_quotes([("1.23", "1.23")])
+    check_quotes([("1.23", "9.99")], at_defaults=False)
+    with pytest.raises(AssertionError, match=r"1.23 \(now 1.24\), 5% \(now 6%\)"):
+        check_quotes([("1.23", "1.24"), ("0.5", "0.5"), ("5%", "6%")])
 
 
 def test_unknown_parameter_is_refused(tmp_path, capsys):
@@ -101,6 +161,16 @@ def test_notebook_runs_under_nbval(notebook):
     assert run.returncode == 0, (
         f"{notebook.name} failed under nbval:\n{run.stdout[-6000:]}\n{run.stderr[-2000:]}"
     )
+
+
+@pytest.mark.notebooks
+@pytest.mark.parametrize(
+    "notebook, number, change", EXERCISES, ids=[f"{p.stem}-try{k}" for p, k, _ in EXERCISES]
+)
+def test_exercise_runs(notebook, number, change):
+    """A "Try it" parameter change, over the chapter's tiny configuration, runs without an error."""
+    out = BUILD / "exercises" / f"{notebook.stem}_try{number}.ipynb"
+    prepare(notebook, out, {**tiny_parameters(notebook), **change}, execute=True, timeout=600)
 
 
 def _pair(n: int = 64, seed: int = 0) -> dict:
