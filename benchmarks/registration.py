@@ -67,8 +67,14 @@ from metareg.register import DEFAULT_CHECKPOINT, default_inlier_threshold, regis
 from metareg.reproduce.runner import shown_path
 
 CONDITIONS = ("clean", "gd", "di", "po")
+#: Partial views at three overlaps: the shape's 2048 points split into two disjoint halves (source
+#: and target), each keeping this share of its points around a random point of its own.
+PARTIAL = {"part90": 0.9, "part75": 0.75, "part50": 0.5}
 #: The same pairs turned by uniformly random rotations of all of SO(3) instead of +-45 degrees.
-ANY_CONDITIONS = tuple(f"{c}-any" for c in CONDITIONS)
+ANY_CONDITIONS = tuple(f"{c}-any" for c in CONDITIONS + tuple(PARTIAL))
+OPEN3D = "Open3D FPFH+RANSAC+ICP"
+#: Open3D's k-th run (from 0) of pair i draws from the random stream i + OPEN3D_STREAM * k.
+OPEN3D_STREAM = 1_000_003
 # A found motion is "as good as the truth" when its robust cost is at most this times the true motion's.
 AS_GOOD = 1.05
 SCALE = 10.0
@@ -108,6 +114,10 @@ def make_pair(index: int, condition: str, num_points: int = 2048, seed: int = 0,
         src, tgt = _crop(src, g), _crop(tgt, g)
     elif condition == "po":
         src, tgt = _outliers(src, g), _outliers(tgt, g)
+    elif condition in PARTIAL:
+        # Two independent samplings of num_points / 2 each: one sampling of num_points split in two.
+        half = num_points // 2
+        src, tgt = _crop(src[:half], g, PARTIAL[condition]), _crop(tgt[:half], g, PARTIAL[condition])
     return src, tgt, R, t
 
 
@@ -627,16 +637,25 @@ class ZeroFlow(torch.nn.Module):
 
 
 def benchmark(
-    pairs: int, checkpoint: Path, conditions=CONDITIONS, open3d: bool = True, only=None, split: str = "test"
+    pairs: int,
+    checkpoint: Path,
+    conditions=CONDITIONS,
+    open3d: bool = True,
+    only=None,
+    split: str = "test",
+    open3d_runs: int = 1,
 ) -> dict:
     """Every method on the same pairs; ``only``: a list of method names to run (default: all);
-    ``split='train'``: pairs of the training categories, for choosing settings (see make_pair)."""
+    ``split='train'``: pairs of the training categories, for choosing settings (see make_pair);
+    ``open3d_runs``: Open3D's pipeline this many times, each with its own random stream (its
+    RANSAC stops early, so its shares move with the stream), as methods "Open3D ..., run k"."""
     model, _ = load_model(checkpoint)
     zero = ZeroFlow(model)
     methods = {
         "network": lambda s, t: _reg(register(s, t, model=model, rigid=True, refine="none", iterations=1)),
         "network + iterations": lambda s, t: _reg(register(s, t, model=model, rigid=True, refine="none")),
         "register": lambda s, t: _reg(register(s, t, rigid=True)),
+        "register without matching": lambda s, t: _reg(register(s, t, rigid=True, matching=False)),
         "register --network": lambda s, t: _reg(register(s, t, model=model, rigid=True)),
         "register --network, flow zeroed": lambda s, t: _reg(register(s, t, model=zero, rigid=True)),
         "ICP": _icp,
@@ -646,7 +665,8 @@ def benchmark(
             import open3d as o3d
 
             o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
-            methods["Open3D FPFH+RANSAC+ICP"] = _open3d_pipeline(o3d)
+            for k in range(open3d_runs):
+                methods[OPEN3D + (f", run {k + 1}" if k else "")] = _open3d_pipeline(o3d)
         except ImportError:
             print("open3d is not installed: its row is left out")
     if only:
@@ -662,8 +682,9 @@ def benchmark(
             cost = _robust_cost(src, tgt)
             true_cost = cost(R, t)
             for name, fn in methods.items():
-                if name.startswith("Open3D"):
-                    o3d.utility.random.seed(i)
+                if name.startswith(OPEN3D):
+                    run = int(name.rpartition("run ")[2]) - 1 if ", run " in name else 0
+                    o3d.utility.random.seed(i + OPEN3D_STREAM * run)
                 _reg.last_poor = None
                 start = time.perf_counter()
                 with warnings.catch_warnings():
@@ -719,7 +740,8 @@ def _summary(v: dict) -> dict:
 
 
 LABEL = {"clean": "clean", "gd": "G.D.", "di": "D.I.", "po": "P.O."}
-LABEL |= {f"{c}-any": f"{LABEL[c]}, any rotation" for c in CONDITIONS}
+LABEL |= {c: f"partial {round(100 * keep)} %" for c, keep in PARTIAL.items()}
+LABEL |= {f"{c}-any": f"{LABEL[c]}, any rotation" for c in CONDITIONS + tuple(PARTIAL)}
 
 
 def format_condition(cond: str, rows: dict) -> str:
@@ -779,13 +801,53 @@ def _cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
+def _commit() -> str:
+    """The repository's commit (short), with '+' when files differ from it, or 'unknown'."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short=7", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "metareg", "benchmarks"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+" if dirty else "")
+
+
+def provenance(command: str) -> str:
+    """One line: date, CPU, threads, commit and the command that wrote a result."""
+    return (
+        f"{time.strftime('%Y-%m-%d')}; {_cpu_name()}, {os.cpu_count()} cores, {torch.get_num_threads()} "
+        f"thread(s); commit {_commit()}; `{command}`"
+    )
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pairs", type=int, default=100, help="pairs per condition (default 100)")
     p.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
-    p.add_argument("--conditions", nargs="*", default=list(CONDITIONS), choices=CONDITIONS + ANY_CONDITIONS)
+    p.add_argument(
+        "--conditions",
+        nargs="*",
+        default=list(CONDITIONS),
+        choices=CONDITIONS + tuple(PARTIAL) + ANY_CONDITIONS,
+    )
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     p.add_argument("--no-open3d", action="store_true")
+    p.add_argument(
+        "--open3d-runs",
+        type=int,
+        default=1,
+        help="run Open3D's pipeline this many times, each with its own random stream (default 1)",
+    )
     p.add_argument("--methods", nargs="*", help="run only these methods (their names as in the tables)")
     p.add_argument(
         "--split",
@@ -905,24 +967,35 @@ def main() -> None:
             )
         return
     result = benchmark(
-        a.pairs, a.checkpoint, a.conditions, open3d=not a.no_open3d, only=a.methods, split=a.split
+        a.pairs,
+        a.checkpoint,
+        a.conditions,
+        open3d=not a.no_open3d,
+        only=a.methods,
+        split=a.split,
+        open3d_runs=a.open3d_runs,
     )
     if a.out:
         a.out.mkdir(parents=True, exist_ok=True)
+        command = (
+            f"python benchmarks/registration.py --pairs {a.pairs} --conditions {' '.join(a.conditions)}"
+            + (f" --threads {a.threads}" if a.threads else "")
+            + (f" --methods {' '.join(repr(m) for m in a.methods)}" if a.methods else "")
+            + (f" --open3d-runs {a.open3d_runs}" if a.open3d_runs != 1 else "")
+            + (" --split train" if a.split == "train" else "")
+            + f" --out {a.out}"
+        )
         meta = {
             "checkpoint": shown_path(a.checkpoint),
             "pairs": a.pairs,
             "machine": f"{_cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, "
             f"{torch.get_num_threads()} threads",
+            "provenance": provenance(command),
         }
         (a.out / "benchmark.json").write_text(json.dumps({"meta": meta, "results": result}, indent=1))
         text = "\n".join(format_condition(c, result[c]) for c in result)
         (a.out / "benchmark.md").write_text(
-            f"`python benchmarks/registration.py --pairs {a.pairs} --conditions {' '.join(a.conditions)}"
-            + (f" --methods {' '.join(repr(m) for m in a.methods)}" if a.methods else "")
-            + (" --split train" if a.split == "train" else "")
-            + f" --out {a.out}` "
-            f"(checkpoint {a.checkpoint.name}; {meta['machine']})\n\n" + text
+            f"{meta['provenance']} (checkpoint {a.checkpoint.name}, torch {torch.__version__})\n\n" + text
         )
 
 

@@ -17,12 +17,17 @@ What happens between the user's arrays and the result:
 4. Rigid mode (``rigid=True``). The pose is searched over all of SO(3): 60 rotation hypotheses
    spread evenly over it (:func:`metareg.refine.rotation_grid`, every rotation within 44 degrees
    of one) and the four alignments of the clouds' principal axes, each with the centroids on each
-   other, are screened together by a short batched point-to-plane ICP on 128 points
+   other, and the global stage's motions (``matching``, :func:`matched_hypotheses`: FPFH
+   descriptors of both clouds, mutual matches, RANSAC among them; a pose found from local
+   geometry needs no start, where the starts of the grid converge only when the overlapping
+   parts dominate the nearest-neighbour matches, which two partial views break) are screened
+   together by a short batched point-to-plane ICP on 128 points
    (:func:`metareg.refine.icp_batch`) and ranked by the robust cost
    (:class:`metareg.refine.AlignmentQuality`); the best three distinct ones, the centroids and
    the identity are the starts of the polish. Every start is polished briefly on a subset; of
    those whose robust cost is within 10 % of the lowest, the one nearest to the reference
-   estimate is polished to the end (on a symmetric shape several poses fit equally well);
+   estimate is polished to the end, last with only the matches nearer than their median (on a
+   symmetric shape several poses fit equally well);
    ``result.start`` says which it was, and a warning says when other poses fit as well.
    By default this runs without a network: on the registration benchmark the shipped tool
    model's network adds no accuracy to it and doubles the time (``results/register/README.md``).
@@ -82,6 +87,7 @@ __all__ = [
     "default_inlier_threshold",
     "resolve_checkpoint",
     "uses_network",
+    "matched_hypotheses",
     "POOR_INLIER_FRACTION",
 ]
 
@@ -124,6 +130,19 @@ SELECT_ITERATIONS, SELECT_TOLERANCE, POLISH_TOLERANCE = 20, 1e-3, 1e-4
 SCREEN_POINTS, SCREEN_ITERATIONS, SCREEN_KEEP, NETWORK_STARTS = 128, 8, 3, 0
 #: The screen's target: at most this many points of the polish's target (its normals come from all).
 SCREEN_TARGET_POINTS = 4096
+#: The global stage (:func:`matched_hypotheses`): seeded subsets of at most FEATURE_POINTS points
+#: of each cloud, downsampled to cubes of FEATURE_VOXEL (model space: 5 % of the source's radius,
+#: Open3D's tutorial setting), normals from NORMAL_NEIGHBOURS neighbours, FPFH within
+#: FEATURE_RADIUS (five cubes, as there); RANSAC on RANSAC_TRIPLES triples of mutual matches, and
+#: its RANSAC_KEEP best motions join the screen's hypotheses. Chosen on pairs of the training
+#: categories (``benchmarks/registration.py``'s partial views): wider descriptors (4 instead of
+#: 2.5), 10,000 triples with 5 kept, or the motions polished without the screen changed no share
+#: by more than a pair in 20.
+FEATURE_POINTS, FEATURE_VOXEL, NORMAL_NEIGHBOURS, FEATURE_RADIUS = 5000, 0.5, 16, 2.5
+RANSAC_TRIPLES, RANSAC_KEEP = 20000, 10
+#: The last polish keeps the matches nearer than OVERLAP_TRIM times their median distance (or
+#: the inlier distance, whichever is larger), after the usual 2.5 times.
+OVERLAP_TRIM = 1.0
 
 #: Model-space radius of the source (kept for older callers' arithmetic).
 MODEL_RADIUS = FRAME_RADIUS
@@ -149,7 +168,8 @@ class RegistrationResult:
         network_R, network_t: rigid mode, the motion after the network iterations alone (without
             the network: the centroids on each other, where its iterations would have started).
         refine: 'icp' or 'none'; start: which start the kept polish came from ('network',
-            'centroids', 'identity', a screened hypothesis 'rotation k' / 'principal axes k', or
+            'centroids', 'identity', a screened hypothesis 'rotation k' / 'principal axes k' /
+            'matched k' (the global stage's k-th motion), or
             'network from ...' one of them); icp_iterations: ICP iterations of the kept polish.
         candidates: rigid mode with the polish, every start after its brief polish: dicts of
             'start', 'robust_cost' (:attr:`metareg.refine.AlignmentQuality.robust_cost` on the
@@ -278,6 +298,7 @@ def register(
     progress: bool | None = None,
     max_points: int = 20000,
     network: bool | None = None,
+    matching: bool = True,
 ) -> RegistrationResult:
     """Move ``source`` onto ``target``: a per-point flow, or with ``rigid`` a rigid motion.
 
@@ -307,6 +328,9 @@ def register(
             benchmark that is as accurate as with the shipped tool model's network, in about half
             the time (``results/register/README.md``). True adds the network's starts (loading
             the shipped model if none is passed); False refuses a mode that needs it.
+        matching: rigid mode with the polish: also match local descriptors of the two clouds and
+            add the motions RANSAC finds among the matches to the hypotheses (the global stage,
+            :func:`matched_hypotheses`); False searches the rotation hypotheses alone.
     Returns:
         :class:`RegistrationResult`; a warning when the alignment looks poor.
     """
@@ -402,6 +426,7 @@ def register(
                 max_points,
                 source_features,
                 target_features,
+                bool(matching),
             )
     finally:
         if model is not None:
@@ -571,12 +596,13 @@ def _iterate(predict, s, tg, starts, iterations, tolerance_deg):
     return [(R[b], t[b], int(used[b]), bool(converged[b]), history[b]) for b in range(B)]
 
 
-def _screen(src_s, centres, axes, tree, normals, threshold_n, keep):
+def _screen(src_s, centres, axes, tree, normals, threshold_n, keep, matched=()):
     """Rotation hypotheses over all of SO(3), screened by a short batched ICP.
 
     Each of the :func:`metareg.refine.rotation_grid` rotations starts with the centroids
     ``centres`` = (source's, target's) on each other, and so do the alignments of principal axes
-    ``axes`` (list of (R, t)); all are polished together for
+    ``axes`` (list of (R, t)), and the motions ``matched`` (list of (R, t)) as they are; all are
+    polished together for
     ``SCREEN_ITERATIONS`` on the few points ``src_s`` (S, 3) and ranked by the robust cost there.
     Returns the ``keep`` best whose rotations are more than ``DISTINCT_DEG`` apart, as dicts of
     'start' (name), 'R0' / 't0' (the hypothesis) and 'R' / 't' (after the screen), best first.
@@ -588,6 +614,10 @@ def _screen(src_s, centres, axes, tree, normals, threshold_n, keep):
     cs, ct = centres
     t0 = ct - R0[: len(grid)] @ cs
     t0 = np.concatenate([t0, np.stack([v for _, v in axes])])
+    if len(matched):
+        R0 = np.concatenate([R0, np.stack([r for r, _ in matched])])
+        t0 = np.concatenate([t0, np.stack([v for _, v in matched])])
+        names += [f"matched {i + 1}" for i in range(len(matched))]
     R, t = icp_batch(src_s, R0, t0, tree, normals, iterations=SCREEN_ITERATIONS, min_distance=threshold_n)
     d, _ = tree.query((np.einsum("hij,nj->hni", R, src_s) + t[:, None]).reshape(-1, 3), k=1)
     cost = np.mean(np.minimum(d.reshape(len(R), -1) / threshold_n, 1.0) ** 2, axis=1)
@@ -598,6 +628,24 @@ def _screen(src_s, centres, axes, tree, normals, threshold_n, keep):
         if len(kept) == keep:
             break
     return kept
+
+
+def matched_hypotheses(src: np.ndarray, tgt: np.ndarray, rng: np.random.Generator) -> list:
+    """Poses from local geometry alone (:mod:`metareg.descriptors`), in model space: FPFH of both
+    clouds downsampled to FEATURE_VOXEL, mutual nearest descriptors, RANSAC on triples of them;
+    the (R, t) that most matches agree with, most first."""
+    from .descriptors import downsample, fpfh, match, oriented_normals, ransac
+
+    src_d, tgt_d = downsample(src, FEATURE_VOXEL), downsample(tgt, FEATURE_VOXEL)
+    if len(src_d) < 3 or len(tgt_d) < 3:
+        return []
+    fs = fpfh(src_d, oriented_normals(src_d, k=NORMAL_NEIGHBOURS), FEATURE_RADIUS)
+    ft = fpfh(tgt_d, oriented_normals(tgt_d, k=NORMAL_NEIGHBOURS), FEATURE_RADIUS)
+    pairs = match(fs, ft, mutual=True)
+    found = ransac(
+        src_d[pairs[:, 0]], tgt_d[pairs[:, 1]], 1.5 * FEATURE_VOXEL, rng, RANSAC_TRIPLES, RANSAC_KEEP
+    )
+    return [(R, t) for R, t, _ in found]
 
 
 def _rigid_mode(
@@ -613,6 +661,7 @@ def _rigid_mode(
     max_points,
     source_features,
     target_features,
+    matching,
 ):
     """Network iterations, then the polish; returns the flow (N, 3) in model space and result fields."""
     from scipy.spatial import cKDTree
@@ -648,6 +697,13 @@ def _rigid_mode(
         if len(tgt_w) > SCREEN_TARGET_POINTS:
             screen_tree = cKDTree(tgt_w[:SCREEN_TARGET_POINTS])
             screen_normals = normals[:SCREEN_TARGET_POINTS]
+        matched = []
+        if matching:
+            matched = matched_hypotheses(
+                _subset(src_n, FEATURE_POINTS, polish_rng),
+                _subset(tgt_n, FEATURE_POINTS, polish_rng),
+                np.random.default_rng(polish_rng.integers(2**62)),
+            )
         screened = _screen(
             src_w[: min(len(src_w), SCREEN_POINTS)],
             (src_n.mean(axis=0), tgt_n.mean(axis=0)),
@@ -656,6 +712,7 @@ def _rigid_mode(
             screen_normals,
             threshold_n,
             SCREEN_KEEP,
+            matched,
         )
         starts += [(h["R0"], h["t0"]) for h in screened[: NETWORK_STARTS if predict is not None else 0]]
     if predict is not None:
@@ -703,6 +760,10 @@ def _rigid_mode(
         ]
         fields["alternatives"] = alternatives
         R, t, more = icp(src_w, tgt_w, R, t, tolerance=POLISH_TOLERANCE, **polish)
+        # Then only the matches nearer than their median (or the inlier distance): where the views
+        # overlap in part, the points without a counterpart no longer pull the pose off.
+        R, t, tight = icp(src_w, tgt_w, R, t, tolerance=POLISH_TOLERANCE, trim=OVERLAP_TRIM, **polish)
+        more += tight
         fields["icp_iterations"] = its + more
     fields["R"], fields["t"] = R, t
     return src_n @ R.T + t - src_n, fields

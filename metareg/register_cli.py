@@ -58,8 +58,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--rigid",
         action="store_true",
-        help="fit a rigid motion, in any pose: a search over rotation hypotheses covering SO(3) and a "
-        "point-to-plane ICP polish (--refine; --network adds the network's starts)",
+        help="fit a rigid motion, in any pose: a search over rotation hypotheses covering SO(3) and poses "
+        "from matched local descriptors, then a point-to-plane ICP polish (--refine; --network adds the "
+        "network's starts)",
     )
     p.add_argument(
         "--refine",
@@ -74,6 +75,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="rigid mode: iterate the network (the --checkpoint model) first and add its result to the "
         "polish's starts (implied by --checkpoint and --refine none; on the registration benchmark the "
         "shipped tool model adds no accuracy and doubles the time)",
+    )
+    p.add_argument(
+        "--no-matching",
+        action="store_true",
+        help="rigid mode: search the rotation hypotheses alone, without the global stage (FPFH "
+        "descriptors matched between the clouds and RANSAC among the matches, whose poses need no start)",
     )
     p.add_argument("--iterations", type=int, default=8, help="rigid mode: network applications at most (8)")
     p.add_argument(
@@ -173,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
             samplings=args.samplings,
             progress=False if args.no_progress else None,
             network=network,
+            matching=not args.no_matching,
             **feats,
         )
     used = "no network" if model is None else f"model: {checkpoint} ({result.num_points} points per cloud)"

@@ -124,7 +124,7 @@ def test_any_rotation_is_recovered(axis, degrees):
     assert rotation_angle_deg(r.R.T @ R) < 0.5, (r.start, rotation_angle_deg(r.R.T @ R))
     assert np.linalg.norm(r.t - t) < 0.5  # the object is 40 across
     assert r.quality.inlier_fraction > 0.8 and not r.poor and r.alternatives == 0
-    assert r.start.startswith(("rotation", "principal axes", "network from"))
+    assert r.start.startswith(("rotation", "principal axes", "matched", "network from"))
 
 
 def _parse(argv):
