@@ -28,6 +28,7 @@ from metareg.core.meta import MetaRegistration
 from metareg.data.named import splits
 from metareg.engine.checkpoint import load_model
 from metareg.engine.evaluate import evaluate, format_table, model_predictor
+from metareg.provenance import provenance
 from metareg.reproduce import kitti_config
 
 
@@ -53,13 +54,14 @@ def main() -> None:
     p.add_argument("--limit", type=int, help="scans to evaluate (default: all)")
     p.add_argument(
         "--settings",
-        nargs="+",
+        action="append",
         choices=["table5", "scaled", "trained"],
-        default=["table5", "scaled", "trained"],
-        help="which of the three settings to measure (default: all)",
+        help="one of the three settings to measure, repeated for more (default: all); one value per "
+        "flag, so that the checkpoints after it stay checkpoints",
     )
     p.add_argument("--out", type=Path)
     a = p.parse_args()
+    a.settings = a.settings or ["table5", "scaled", "trained"]
     rows, zero = {}, {}
     for path in a.checkpoints:
         model, _ = load_model(path)
@@ -83,7 +85,15 @@ def main() -> None:
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(
-            json.dumps({"dataset": a.dataset, "checkpoints": a.checkpoints, "rows": rows}, indent=2)
+            json.dumps(
+                {
+                    "dataset": a.dataset,
+                    "checkpoints": a.checkpoints,
+                    "rows": rows,
+                    "provenance": provenance(),
+                },
+                indent=2,
+            )
         )
 
 

@@ -28,11 +28,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 import json
-import os
-import platform
-import subprocess
 import sys
 from pathlib import Path
 
@@ -43,29 +39,9 @@ from metareg.core.baselines import icp_predictor, zero_flow_predictor
 from metareg.core.metrics import fit_rigid
 from metareg.engine.checkpoint import load_model
 from metareg.engine.evaluate import format_table, model_predictor, write_json
+from metareg.provenance import provenance, provenance_line
 from metareg.refine import rotation_angle_deg
 from metareg.reproduce.runner import Reproduction
-
-
-def provenance(argv: list[str]) -> str:
-    """One line: date, CPU model and cores, commit, command."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        commit = "unknown commit"
-    date = datetime.date.today().isoformat()
-    command = " ".join(["python benchmarks/long_studies.py", *argv])
-    return f"{date}, {cpu}, {os.cpu_count()} cores, {commit}: `{command}`"
 
 
 def _reproduction(a: argparse.Namespace, jobs: int = 1) -> Reproduction:
@@ -88,6 +64,7 @@ def seeds(a: argparse.Namespace) -> dict:
         print(f"v = {a.latent} seed {s}: EPE {rows[f'seed {s}']['epe']:.4f}", flush=True)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
+        rows["provenance"] = provenance(r.config(meta=True, latent_dim=a.latent))
         out.write_text(json.dumps(rows, indent=2, sort_keys=True) + "\n")
     return rows
 
@@ -103,7 +80,8 @@ def icp(a: argparse.Namespace) -> dict:
     table = format_table(rows, {})
     print(table)
     if a.out:
-        text = f"# ICP and the zero flow on Table 2's test pairs\n\n{provenance(a.argv)}\n\n{table}\n"
+        line = provenance_line(provenance())
+        text = f"# ICP and the zero flow on Table 2's test pairs\n\n{line}\n\n{table}\n"
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
         Path(a.out).write_text(text)
     return rows
@@ -116,7 +94,7 @@ def reapply(a: argparse.Namespace) -> dict[str, list[np.ndarray]]:
             f"--pairs and --applications must be at least 1, got {a.pairs} and {a.applications}."
         )
     r = _reproduction(a)
-    lines, found = [provenance(a.argv)], {}
+    lines, found = [provenance_line(provenance())], {}
     for path in a.checkpoints:
         if not Path(path).is_file():
             raise ValueError(f"Checkpoint {path} does not exist; expected a .pt file of a shape model.")
@@ -167,7 +145,16 @@ def longer(a: argparse.Namespace) -> dict:
     row = r.evaluate(model_predictor(model), r.p.shapes, c)
     print(format_table({name: row}, {}))
     if a.out:
-        write_json(a.out, {"run": name, "steps": a.steps, "lr_decay_steps": decay_steps, "test": row})
+        write_json(
+            a.out,
+            {
+                "run": name,
+                "steps": a.steps,
+                "lr_decay_steps": decay_steps,
+                "test": row,
+                "provenance": provenance(c),
+            },
+        )
     return row
 
 

@@ -40,6 +40,7 @@ from metareg.data import modelnet40_pairs
 from metareg.data.named import VAL_EVERY, ensure_embedded
 from metareg.engine.batching import eval_loader
 from metareg.engine.checkpoint import load_model
+from metareg.provenance import provenance
 
 NEAR_FRACTION = 0.1  # the tenth of the inliers nearest to an outlier
 
@@ -262,7 +263,9 @@ def main() -> None:
             )
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps({"split": a.split, "models": results}, indent=2))
+        a.out.write_text(
+            json.dumps({"split": a.split, "models": results, "provenance": provenance()}, indent=2)
+        )
 
 
 if __name__ == "__main__":

@@ -169,7 +169,10 @@ def report(root: Path, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / "recipe_curves.png", dpi=120)
     variants = {n: v[1] for n, v in VARIANTS.items()}
-    result = {"seed_spread_last3": spread, "runs": summary, "variants": variants}
+    from metareg.provenance import provenance, provenance_line
+
+    prov = provenance()
+    result = {"seed_spread_last3": spread, "runs": summary, "variants": variants, "provenance": prov}
     (out / "recipe.json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [
         "| run | reading | steps | val EPE, last 3 checks | final | best | against today |",
@@ -184,6 +187,7 @@ def report(root: Path, out: Path) -> None:
         )
     lines.append("")
     lines.append(f"Seed spread of today's recipe (seeds 0-2, last 3 checks): {spread:.4f}.")
+    lines += ["", provenance_line(prov) + " (the report; each run's own start is in its checkpoint)"]
     (out / "recipe.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -41,12 +41,13 @@ def _train(args) -> int:
         ).validate()
     if args.f3d:
         config = dataclasses.replace(config, meta=dataclasses.replace(config.meta, enabled=False)).validate()
+    if args.pairing is not None:
+        config = dataclasses.replace(
+            config, train=dataclasses.replace(config.train, pairing=args.pairing)
+        ).validate()
     train, val, _ = splits(args.dataset, args.data_root, num_points=config.train.num_points)
     if train is None:
         raise ValueError(f"{args.dataset} is an evaluation-only dataset; train on another one.")
-    from .engine.batching import with_pairing
-
-    train = with_pairing(train, args.pairing)  # validation keeps the protocol's one-to-one pairs
     trainer = Trainer(
         config,
         train,
@@ -70,7 +71,9 @@ def _evaluate(args) -> int:
     from .data.named import splits
     from .engine.checkpoint import load_model
     from .engine.evaluate import evaluate, format_table, model_predictor, write_json
+    from .provenance import provenance
     from .reproduce import kitti_config
+    from .reproduce.runner import shown_path
 
     model, state = load_model(args.checkpoint, args.device)
     config = model.config
@@ -98,11 +101,14 @@ def _evaluate(args) -> int:
         write_json(
             args.json,
             {
-                "checkpoint": str(args.checkpoint),
+                "checkpoint": shown_path(args.checkpoint),
                 "dataset": args.dataset,
                 "noise": args.noise,
                 "pairing": args.pairing,
                 "metrics": summary,
+                # the run of this evaluation; the model's own training is in the checkpoint
+                "provenance": provenance(config),
+                "trained": (state.get("provenance") or {}).get("started"),
             },
         )
         print(f"wrote {args.json}")
@@ -118,6 +124,7 @@ def model_name(config) -> str:
 
 
 def _reproduce(args) -> int:
+    from .provenance import shown_command
     from .reproduce import reproduce
 
     reproduce(
@@ -131,6 +138,7 @@ def _reproduce(args) -> int:
         jobs=args.jobs,
         retrain=args.retrain,
         ship=args.ship,
+        command=shown_command(),
     )
     return 0
 
@@ -177,10 +185,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--pairing",
         choices=["one_to_one", "independent"],
-        default="one_to_one",
         help="how training pairs are reduced to the input size: one_to_one keeps a ModelNet-style "
         "pair's target the moved image of the kept source (the paper's G = R S + t); independent "
-        "sub-samples source and target separately (default: one_to_one)",
+        "sub-samples source and target separately (default: the configuration's train.pairing, "
+        "one_to_one unless set); recorded in the run's configuration",
     )
     p.set_defaults(func=_train)
 

@@ -30,13 +30,16 @@ def test_register_defaults_exist():
     assert DEFAULT_CHECKPOINT.is_file() and PAPER_CHECKPOINT.is_file()
 
 
-def test_long_reproduction_reuses_the_shipped_table2_and_table4_models(tmp_path):
-    # With an empty runs folder, reproduce --preset long takes the shipped seed-0 models instead of
-    # training (their configuration equals the preset's).
+def test_long_reproduction_reuses_the_shipped_table4_models_and_refuses_another_pairing(tmp_path, capsys):
+    # With an empty runs folder, reproduce --preset long takes a shipped seed-0 model instead of
+    # training only where its configuration equals the preset's, pairing included: the shipped
+    # rigid-shape models were trained on independent pairs, the preset trains one-to-one.
     r = Reproduction("long", runs=tmp_path / "runs", data_root=tmp_path / "data")
     for run, meta in (("f3d", False), ("meta_v128", True)):
-        assert r.shipped_model(run, r.p.shapes, r.config(meta=meta)) is not None, run
-        # and Table 4's scene models, trained with the preset's scene configuration
+        assert r.config(meta=meta).train.pairing == "one_to_one"
+        assert r.shipped_model(run, r.p.shapes, r.config(meta=meta)) is None, run
+        assert "train.pairing independent, not one_to_one" in capsys.readouterr().out
+        # Table 4's scene models, trained with the preset's scene configuration, are reused
         assert r.shipped_model(run, r.p.scenes, r.config(meta=meta, task="scenes")) is not None, run
     # and Table 4's FlowNet3D ablations (EM, LM), trained for the same scene steps
     for run, architecture in (("em", "early_mixture"), ("lm", "late_mixture")):

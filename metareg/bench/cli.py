@@ -63,6 +63,9 @@ def run(args) -> int:
         kitti_nsample=args.kitti_nsample,
         log=lambda msg: print(msg, file=sys.stderr, flush=True),
     )
+    from ..provenance import provenance
+
+    result["provenance"] = provenance()
     print(format_report(result))
     print(json.dumps(result, indent=2))
     if args.json:

@@ -167,8 +167,15 @@ class TrainConfig:
     # batch of 16 (results/study/README.md), so the training loss measures a noisier network
     # than the one evaluated.
     bn_freeze_step: int = 0
+    # How the loader reduces a training pair to num_points (metareg.engine.batching.PAIRINGS):
+    # 'one_to_one' keeps a ModelNet-style pair's target the moved image of the kept source (the
+    # paper's G = R S + t); 'independent' sub-samples source and target separately. Part of the
+    # configuration so that a checkpoint of one protocol is never reused as one of the other.
+    pairing: str = "one_to_one"
 
     def validate(self) -> None:
+        if self.pairing not in ("one_to_one", "independent"):
+            raise ValueError(f"train.pairing must be 'one_to_one' or 'independent', got '{self.pairing}'.")
         if self.bn_freeze_step < 0:
             raise ValueError(f"train.bn_freeze_step must be >= 0, got {self.bn_freeze_step}.")
         if self.num_points < 1 or self.batch_size < 1 or self.steps < 0 or self.lr_decay_steps < 1:

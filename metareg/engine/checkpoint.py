@@ -10,6 +10,9 @@ numbers, strings, lists and dicts are accepted. Keys:
     step     optimisation steps done
     optimizer, scheduler, rng   training state (absent in a model-only export)
     extra    free-form metadata (numbers, strings)
+    provenance   where the run came from: {"started": the first process's
+             :func:`metareg.provenance.provenance`, "processes": one entry per process of a
+             resumed run}; absent in checkpoints written before it existed
 """
 
 from __future__ import annotations
@@ -129,8 +132,8 @@ def export_model(checkpoint: str | Path, out: str | Path, extra: dict | None = N
     """A model-only copy of a training checkpoint (no optimiser, scheduler or random state),
     as shipped in ``metareg/pretrained``; ``extra`` (plain data) is stored beside the weights."""
     state = load_checkpoint(checkpoint)
-    save_checkpoint(
-        out,
-        {"config": state["config"], "model": state["model"], "step": state["step"], "extra": extra or {}},
-    )
+    model = {"config": state["config"], "model": state["model"], "step": state["step"], "extra": extra or {}}
+    if "provenance" in state:  # where the run came from (metareg.provenance) travels with its weights
+        model["provenance"] = state["provenance"]
+    save_checkpoint(out, model)
     return Path(out)

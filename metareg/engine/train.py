@@ -34,7 +34,8 @@ from ..core.config import Config, save_config
 from ..core.losses import registration_loss
 from ..core.meta import MetaRegistration
 from ..core.metrics import flow_metrics
-from .batching import batch_features, step_loader
+from ..provenance import provenance
+from .batching import batch_features, step_loader, with_pairing
 from .checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
 
 __all__ = [
@@ -136,7 +137,8 @@ class Trainer:
 
     Args:
         config: model and optimisation settings (steps, batch, lr schedule, points, seed).
-        train_set: pair dataset (items as in :mod:`metareg.data`).
+        train_set: pair dataset (items as in :mod:`metareg.data`), reduced to the input size under
+            ``config.train.pairing`` (:func:`metareg.engine.batching.with_pairing`).
         out_dir: where checkpoints and logs go.
         val_set: held-out pairs for validation (never the test split).
         val_every: validate every this many steps (0: never); ckpt_every: checkpoint period.
@@ -162,7 +164,8 @@ class Trainer:
         val_limit: int | None = None,
     ):
         self.config = config.validate()
-        self.train_set, self.val_set = train_set, val_set
+        # validation keeps the protocol's one-to-one pairs whatever the training pairing
+        self.train_set, self.val_set = with_pairing(train_set, self.config.train.pairing), val_set
         self.out_dir = Path(out_dir)
         self.val_every, self.ckpt_every, self.log_every = val_every, max(1, ckpt_every), max(1, log_every)
         self.device = torch.device(device)
@@ -178,6 +181,9 @@ class Trainer:
 
         torch.manual_seed(config.train.seed)
         self.step = 0
+        # Where the run came from (metareg.provenance): the first process's record, and one line
+        # per process of a resumed run, so that a checkpoint names the commit and command that made it.
+        self.provenance = {"started": provenance(self.config) if not resume else None, "processes": []}
         # Training seconds before this process (a resumed run's earlier processes, up to the
         # checkpoint), so that the logged seconds count the whole run, not its last part.
         self._seconds_before, self._fit_started = 0.0, None
@@ -204,9 +210,15 @@ class Trainer:
             self.scheduler.load_state_dict(state["scheduler"])
             self.step = int(state["step"])
             self._seconds_before = float(state.get("seconds", 0.0))
+            # a checkpoint written before provenance existed: where the run started is unknown
+            self.provenance = state.get("provenance") or {"started": None, "processes": []}
             torch.set_rng_state(state["rng"]["torch"])
             if torch.cuda.is_available() and state["rng"].get("cuda"):
                 torch.cuda.set_rng_state_all(state["rng"]["cuda"])
+        p = self.provenance["started"] if state is None else provenance(self.config)
+        self.provenance["processes"].append(
+            {k: p[k] for k in ("commit", "tree_clean", "time_utc", "command")} | {"step": self.step}
+        )
         self.step_module: nn.Module = TrainingStep(self.model)
         if self.world > 1:
             self.step_module = nn.parallel.DistributedDataParallel(
@@ -232,6 +244,7 @@ class Trainer:
             "step": self.step,
             "seconds": self.seconds,
             "rng": rng,
+            "provenance": self.provenance,
         }
 
     @property

@@ -11,7 +11,6 @@ import concurrent.futures
 import dataclasses
 import multiprocessing
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from ..core.config import Config, LossConfig, config_from_dict
 from ..data.named import EMBEDDED_SIZES, splits
 from ..engine.checkpoint import load_checkpoint, model_from_checkpoint
 from ..engine.evaluate import evaluate, format_table, write_json
+from ..provenance import config_digest, cpu_name, provenance, provenance_line
 from .paper import PAPER
 from .presets import REPRO_PRESETS
 
@@ -38,6 +38,20 @@ def shown_path(path: Path) -> str:
         return str(Path(path).resolve().relative_to(REPOSITORY))
     except ValueError:
         return str(path)
+
+
+def config_difference(a: Config, b: Config) -> str:
+    """The fields in which two configurations differ, 'train.pairing independent, not one_to_one'."""
+
+    def flat(d, prefix=""):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                yield from flat(v, f"{prefix}{k}.")
+            else:
+                yield f"{prefix}{k}", v
+
+    fa, fb = dict(flat(a.to_dict())), dict(flat(b.to_dict()))
+    return ", ".join(f"{k} {fa[k]}, not {fb[k]}" for k in fa if fa[k] != fb[k]) or "none"
 
 
 def _count(n: int, one: str, many: str | None = None) -> str:
@@ -71,6 +85,7 @@ class Reproduction:
         jobs=None,
         retrain=False,
         ship=False,
+        command=None,
     ):
         if name not in REPRO_PRESETS:
             raise ValueError(
@@ -79,6 +94,8 @@ class Reproduction:
         self.name, self.p = name, REPRO_PRESETS[name]
         self.data_root, self.runs, self.results = Path(data_root), Path(runs) / name, Path(results) / name
         self.device, self.progress = device, progress
+        # the command line its results record (None: the `reproduce` command of the table)
+        self.command = command
         # Trainings run side by side in `jobs` processes (CPU only): on two cores two one-thread
         # trainings finish sooner than the same two one after the other on two threads.
         if jobs is None:
@@ -159,8 +176,13 @@ class Reproduction:
         path = self.shipped / dataset / f"{run}.pt"
         if not path.is_file():
             return None
-        if config_from_dict(load_checkpoint(path)["config"]) != config:
-            print(f"[{run}] the shipped {path} has another configuration: not used", flush=True)
+        theirs = config_from_dict(load_checkpoint(path)["config"])
+        if theirs != config:
+            print(
+                f"[{run}] the shipped {shown_path(path)} was trained with another configuration "
+                f"({config_difference(theirs, config)}): not used",
+                flush=True,
+            )
             return None
         return path
 
@@ -335,6 +357,16 @@ class Reproduction:
 
     def write(self, table: str, rows: dict, notes: list[str], started: float) -> dict:
         paper = PAPER.get(table, {})
+        shapes = self.config(meta=True, task="shapes")
+        prov = provenance(
+            command=self.command or f"python -m metareg reproduce {table} --preset {self.name}",
+            reproduction=self.name,
+            table=table,
+            # what every rigid-shape run of the table was trained and tested on (one protocol)
+            pairing=shapes.train.pairing,
+            shape_config_digest=config_digest(shapes),
+            scene_config_digest=config_digest(self.config(meta=True, task="scenes")),
+        )
         md = [
             f"# {table} — reproduction preset `{self.name}`",
             "",
@@ -347,7 +379,7 @@ class Reproduction:
             "",
             *[f"- {n}" for n in notes],
             f"- model preset `{self.p.model}`; " + self._schedule_note(),
-            f"- compute: {self.device} ({platform.processor() or platform.machine()}, "
+            f"- compute: {self.device} ({cpu_name()}, "
             f"{_count(torch.get_num_threads(), 'thread')}, trainings in up to "
             f"{_count(self.jobs, 'process', 'processes')}), "
             f"torch {torch.__version__}, "
@@ -364,6 +396,8 @@ class Reproduction:
                 )
                 for name, info in self.trained.items()
             ],
+            "",
+            provenance_line(prov),
         ]
         out = {
             "table": table,
@@ -374,6 +408,7 @@ class Reproduction:
             "runs": self.trained,
             "device": str(self.device),
             "torch": torch.__version__,
+            "provenance": prov,
         }
         self.results.mkdir(parents=True, exist_ok=True)
         (self.results / f"{table}.md").write_text("\n".join(md) + "\n")

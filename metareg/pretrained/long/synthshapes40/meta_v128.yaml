@@ -91,4 +91,5 @@ train:
   steps: 6000
   seed: 0
   bn_freeze_step: 0
+  pairing: independent
 chunk_bytes: 268435456
