@@ -510,6 +510,46 @@ def network_study(pairs: int, checkpoint: Path, conditions, starts=(0, 3)) -> st
     return "\n".join(lines) + "\n"
 
 
+def truth_study(pairs: int, checkpoint: Path, conditions) -> str:
+    """How far the search is from the best its own choice could do, on pairs of the *training*
+    categories: ``register`` as it is, and with the true motion added to its hypotheses and every
+    hypothesis polished (not only the screen's best three). What the second misses, no search can
+    give ``register``: there another pose fits the clouds as well or better, by the robust cost its
+    choice ranks by (within its tie margin), than the true one after its polish. Shares under 2
+    degrees and under 2 degrees or as good as the truth. No model is used (``checkpoint`` is
+    ignored)."""
+    import metareg.register as module
+
+    lines = ["| condition | register | < 2 deg | < 2 deg or as good as the truth |", "|---|---|---|---|"]
+    found, keep = module.matched_hypotheses, module.SCREEN_KEEP
+    variants = ("as it is", "the truth added, every hypothesis polished")
+    try:
+        for cond in conditions:
+            rows = {v: ([], []) for v in variants}
+            for i in range(pairs):
+                src, tgt, R, t = make_pair(i, cond, split="train")
+                center, scale = module.normalisation(src)
+                truth = (R, (R @ center + t - center) * scale)  # the true motion in register's frame
+                cost = _robust_cost(src, tgt)
+                for v in variants:
+                    if v != "as it is":
+                        module.matched_hypotheses = lambda *a, truth=truth: [truth] + found(*a)
+                        module.SCREEN_KEEP = 1000
+                    r = _quiet_register(src, tgt, None)
+                    module.matched_hypotheses, module.SCREEN_KEEP = found, keep
+                    e = rotation_angle_deg(r.R.T @ R)
+                    rows[v][0].append(e < 2)
+                    rows[v][1].append(e < 2 or cost(r.R, r.t) <= AS_GOOD * cost(R, t))
+            for v, (under, right) in rows.items():
+                lines.append(
+                    f"| {LABEL[cond]} | {v} | {100 * np.mean(under):.0f} % | {100 * np.mean(right):.0f} % |"
+                )
+            print("\n".join(lines[-len(variants) :]), flush=True)
+    finally:
+        module.matched_hypotheses, module.SCREEN_KEEP = found, keep
+    return "\n".join(lines) + "\n"
+
+
 def overlap_study(pairs: int, checkpoint: Path, conditions, turns=(0.0, 5.0, 15.0, 40.0)) -> str:
     """How far inliers lie from the target's surface in the true pose and in wrong ones, on
     one-sided views of pairs of the *training* categories: each cloud keeps the half in front of
@@ -898,6 +938,12 @@ def main() -> None:
         "the training categories (start_study)",
     )
     p.add_argument(
+        "--truth-study",
+        action="store_true",
+        help="instead: register as it is and with the true motion among its hypotheses, every one "
+        "polished, on pairs of the training categories (truth_study)",
+    )
+    p.add_argument(
         "--summarise",
         nargs="+",
         type=Path,
@@ -939,6 +985,7 @@ def main() -> None:
         ("start_study", start_study),
         ("network_study", network_study),
         ("overlap_study", overlap_study),
+        ("truth_study", truth_study),
     )
     for name, study in studies:
         if getattr(a, name):

@@ -133,16 +133,27 @@ def fpfh(
     return (100.0 * out / np.where(total > 0, total, 1.0)).reshape(N, 3 * BINS)
 
 
+def _nearest(queries: np.ndarray, points: np.ndarray, chunk: int = 1024) -> np.ndarray:
+    """Index of the nearest of ``points`` (M, C) for every query (Q, C), by exhaustive search:
+    in 33 dimensions a k-d tree prunes little, and a matrix product per chunk of queries is faster."""
+    pp = np.einsum("mc,mc->m", points, points)
+    out = np.empty(len(queries), dtype=np.int64)
+    for s in range(0, len(queries), chunk):
+        q = queries[s : s + chunk]
+        out[s : s + chunk] = np.argmin(pp[None] - 2.0 * q @ points.T, axis=1)  # |q|^2 ranks nothing
+    return out
+
+
 def match(source_features: np.ndarray, target_features: np.ndarray, mutual: bool = True) -> np.ndarray:
     """Correspondences (K, 2) of source and target indices by nearest descriptors.
 
     Every source descriptor's nearest target descriptor; with ``mutual``, only pairs that are each
     other's nearest (fewer matches, far fewer of them wrong).
     """
-    _, to_target = cKDTree(target_features).query(source_features, k=1)
+    to_target = _nearest(source_features, target_features)
     pairs = np.stack([np.arange(len(source_features)), to_target], axis=1)
     if mutual:
-        _, to_source = cKDTree(source_features).query(target_features, k=1)
+        to_source = _nearest(target_features, source_features)
         pairs = pairs[to_source[to_target] == pairs[:, 0]]
     return pairs
 

@@ -136,10 +136,10 @@ SCREEN_TARGET_POINTS = 4096
 #: FEATURE_RADIUS (five cubes, as there); RANSAC on RANSAC_TRIPLES triples of mutual matches, and
 #: its RANSAC_KEEP best motions join the screen's hypotheses. Chosen on pairs of the training
 #: categories (``benchmarks/registration.py``'s partial views): wider descriptors (4 instead of
-#: 2.5), 10,000 triples with 5 kept, or the motions polished without the screen changed no share
-#: by more than a pair in 20.
+#: 2.5), 20,000 triples, 5 kept, or the motions polished without the screen changed no share by
+#: more than a pair in 20.
 FEATURE_POINTS, FEATURE_VOXEL, NORMAL_NEIGHBOURS, FEATURE_RADIUS = 5000, 0.5, 16, 2.5
-RANSAC_TRIPLES, RANSAC_KEEP = 20000, 10
+RANSAC_TRIPLES, RANSAC_KEEP = 10000, 10
 #: The last polish keeps the matches nearer than OVERLAP_TRIM times their median distance (or
 #: the inlier distance, whichever is larger), after the usual 2.5 times.
 OVERLAP_TRIM = 1.0
