@@ -162,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_describe)
 
-    datasets = "synthshapes40, modelnet40, flyingshapes3d, flyingthings3d, kittilike, kitti"
+    datasets = "synthshapes40, modelnet40, flyingshapes3d, flyingthings3d, kittilike, kittilike_sweeps, kitti"
     p = sub.add_parser("train", help="train a model (ours, or F3D with --f3d) on a dataset")
     p.add_argument("--preset", default="cpu", help="paper, cpu or tiny (default: cpu)")
     p.add_argument("--config", help="a YAML configuration file (overrides --preset)")
