@@ -8,3 +8,4 @@ lr_decay_steps: 4
 val_every: 4
 val_limit: 4
 resume_steps: 4
+demo_steps: 4
