@@ -192,7 +192,8 @@ def ransac(
         threshold: inlier distance; rng: the triples' generator.
         hypotheses: triples drawn.
     Returns:
-        up to ``keep`` (R (3, 3), t (3,), inlier count), most inliers first.
+        up to ``keep`` (R (3, 3), t (3,), inlier count), most inliers first; only motions that at
+        least three matches agree with.
     """
     K = len(source)
     if K < 3:
@@ -213,6 +214,8 @@ def ransac(
         moved = np.einsum("hij,kj->hki", R[s : s + step], source) + t[s : s + step, None]
         counts[s : s + step] = (np.linalg.norm(moved - target[None], axis=2) < threshold).sum(axis=1)
     for h in np.argsort(-counts, kind="stable")[:keep]:
+        if counts[h] < 3:  # a motion that not even three matches agree with is no pose to refit
+            break
         inl = np.linalg.norm(source @ R[h].T + t[h] - target, axis=1) < threshold
         Rf, tf = _kabsch_batch(source[inl][None], target[inl][None])
         out.append((Rf[0], tf[0], int(counts[h])))

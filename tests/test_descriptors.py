@@ -132,6 +132,9 @@ def test_ransac_finds_the_motion_among_mostly_wrong_matches():
     again = D.ransac(src, dst, 0.5, np.random.default_rng(0))
     np.testing.assert_array_equal(again[0][0], R_hat)  # a seeded generator: the same motions
     assert D.ransac(src[:2], dst[:2], 0.5, np.random.default_rng(0)) == []
+    # matches that no motion brings together: no hypothesis, rather than one fitted to nothing
+    scattered = D.ransac(src[:20], g.uniform(-1e3, 1e3, (20, 3)), 0.5, np.random.default_rng(0))
+    assert all(np.isfinite(R_).all() and n >= 3 for R_, _, n in scattered)
 
 
 def _partial_pair(R, keep=0.85, seed=0):
