@@ -974,6 +974,7 @@ def main() -> None:
     if a.big:
         big = big_scan(a.big)
         print(big.pop("printed"))
+        big["provenance"] = provenance(f"python benchmarks/registration.py --big FOLDER --out {a.out}")
         print(json.dumps(big, indent=1))
         if a.out:
             a.out.mkdir(parents=True, exist_ok=True)
@@ -992,11 +993,15 @@ def main() -> None:
             text = study(a.pairs, a.checkpoint, a.conditions)
             if a.out:
                 a.out.mkdir(parents=True, exist_ok=True)
+                command = (
+                    f"python benchmarks/registration.py --{name.replace('_', '-')} --pairs {a.pairs} "
+                    f"--conditions {' '.join(a.conditions)}"
+                    + (f" --threads {a.threads}" if a.threads else "")
+                    + f" --out {a.out}"
+                )
                 (a.out / f"{name}.md").write_text(
-                    f"`python benchmarks/registration.py --{name.replace('_', '-')} --pairs {a.pairs} "
-                    f"--conditions {' '.join(a.conditions)}` (training categories 0-19; {_cpu_name()}, "
-                    f"{torch.get_num_threads()} threads; seconds are relative when other work runs)\n\n"
-                    + text
+                    f"{provenance(command)} (training categories 0-19; seconds are relative when other "
+                    f"work runs)\n\n" + text
                 )
             return
     if a.real:
@@ -1007,10 +1012,10 @@ def main() -> None:
             stem = "real_meshes_any_rotation" if a.any_rotation else "real_meshes"
             flag = " --any-rotation" if a.any_rotation else ""
             (a.out / f"{stem}.json").write_text(json.dumps(real, indent=1))
+            threads = f" --threads {a.threads}" if a.threads else ""
+            command = f"python benchmarks/registration.py --real {a.real}{flag}{threads} --out {a.out}"
             (a.out / f"{stem}.md").write_text(
-                f"`python benchmarks/registration.py --real {a.real}{flag} --out {a.out}` "
-                f"(checkpoint {a.checkpoint.name}; {_cpu_name()}, {torch.get_num_threads()} threads)\n\n"
-                + format_real(real)
+                f"{provenance(command)} (checkpoint {a.checkpoint.name})\n\n" + format_real(real)
             )
         return
     result = benchmark(
