@@ -63,14 +63,25 @@ def test_seeds_verdict_shipping_and_reuse_of_shipped_models(tmp_path, monkeypatc
     assert rows["F3D"]["num_samples"] == rows["F3D (seed 0)"]["num_samples"] == 8
     assert isinstance(rows["F3D"]["num_samples"], int)
     assert any(n.startswith("verdict: mean EPE F3D - ours") for n in first["notes"])
-    # Seed 0 is shipped: weights only, with its configuration and logs; seed 1 is not.
+    # Seed 0 is shipped: weights only, with its configuration, logs and card; seed 1 is not.
     folder = shipped / "synthshapes40"
     names = sorted(p.name for p in folder.iterdir())
     assert names == sorted(
-        f"{r}{ext}" for r in ("f3d", "meta_v16") for ext in (".pt", ".yaml", ".train.csv", ".val.csv")
+        f"{r}{ext}" for r in ("f3d", "meta_v16") for ext in (".pt", ".yaml", ".train.csv", ".val.csv", ".md")
     )
     state = load_checkpoint(folder / "f3d.pt")
     assert "optimizer" not in state and state["step"] == 6 and state["extra"]["train_seconds"] > 0
+    # where it came from travels with the weights, and the card says it
+    assert state["provenance"]["started"]["pairing"] == "one_to_one"
+    assert "started at commit" in (folder / "f3d.md").read_text()
+    # the table's results record the run of the command that wrote them
+    record = first["provenance"]
+    assert (
+        record["table"] == "table2"
+        and record["reproduction"] == "tinyseeds"
+        and record["pairing"] == "one_to_one"
+    )
+    assert len(record["shape_config_digest"]) == 12
     # A fresh runs folder reuses the shipped runs and trains only what is not shipped ...
     again = reproduce("table2", "tinyseeds", runs=tmp_path / "runs2", **common)["table2"]["runs"]
     assert (

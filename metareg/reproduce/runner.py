@@ -319,6 +319,10 @@ class Reproduction:
         for log in ("train.csv", "val.csv"):
             if (src / log).exists():
                 shutil.copyfile(src / log, dst / f"{run}.{log}")
+        from ..engine.card import model_card
+
+        # its card (rewrite it with `python -m metareg.engine.card` once evaluations join it)
+        out.with_suffix(".md").write_text(model_card(out, dataset))
         print(f"[{run}] shipped as {out}", flush=True)
         return out
 
