@@ -42,6 +42,8 @@ __all__ = [
     "kernel_environment",
     "prepare",
     "build_book",
+    "source_digest",
+    "stale_copies",
     "main",
     "book_main",
 ]
@@ -327,12 +329,45 @@ def _title(nb: dict, fallback: str) -> str:
     return fallback
 
 
+def source_digest(notebook: str | os.PathLike | dict) -> str:
+    """SHA-256 of what a chapter says and runs: each cell's type, source and tags (not its outputs,
+    ids or other metadata), so that stripping or executing a chapter leaves it unchanged."""
+    import hashlib
+
+    nb = notebook if isinstance(notebook, dict) else json.loads(Path(notebook).read_text())
+    cells = [
+        [
+            c["cell_type"],
+            "".join(c["source"]) if isinstance(c["source"], list) else c["source"],
+            c.get("metadata", {}).get("tags", []),
+        ]
+        for c in nb["cells"]
+    ]
+    return hashlib.sha256(json.dumps(cells, sort_keys=True).encode()).hexdigest()
+
+
+def stale_copies(copies: str | os.PathLike, folder: str | os.PathLike | None = None) -> dict[str, str]:
+    """Chapters of ``folder`` whose executed copy in ``copies`` is missing or was made from another
+    source (:func:`source_digest`): chapter name -> why."""
+    stale = {}
+    for chapter in notebooks(folder):
+        copy = Path(copies) / chapter.name
+        if not copy.is_file():
+            stale[chapter.name] = "no executed copy"
+            continue
+        made_from = json.loads(copy.read_text())["metadata"].get("metareg", {}).get("source_digest")
+        if made_from != source_digest(chapter):
+            stale[chapter.name] = "the chapter changed after its executed copy was made"
+    return stale
+
+
 def build_book(
     out: str | os.PathLike | None = None,
     only: list[str] | None = None,
     folder: str | os.PathLike | None = None,
     timeout: int | None = None,
     mathjax: str | None = None,
+    copies: str | os.PathLike | None = None,
 ) -> dict[str, float]:
     """Execute every chapter at its default parameters and write it as a web page.
 
@@ -340,7 +375,10 @@ def build_book(
     converted by nbconvert's ``lab`` template to ``out/<chapter>.html``, with its pictures embedded
     in the page and its equations typeset by MathJax in the browser; ``out/index.html`` lists the
     chapters. ``mathjax`` replaces nbconvert's MathJax address (a CDN) by another, e.g. a local
-    copy for reading offline. Returns the seconds each chapter took to execute.
+    copy for reading offline. With ``copies`` (``notebooks/executed``), each executed chapter is
+    also written there, without papermill's metadata and with the :func:`source_digest` of the
+    chapter it was made from, for a reader on the repository's web page. Returns the seconds each
+    chapter took to execute.
     """
     import nbformat
     from nbconvert import HTMLExporter
@@ -361,6 +399,10 @@ def build_book(
         nb.metadata.pop("papermill", None)
         for cell in nb.cells:
             cell.metadata.pop("papermill", None)
+        if copies is not None:
+            Path(copies).mkdir(parents=True, exist_ok=True)
+            nb.metadata["metareg"] = {"source_digest": source_digest(nb_path)}
+            nbformat.write(nb, str(Path(copies) / nb_path.name))
         title = _title(nb, nb_path.stem)
         links = ['<a href="index.html">contents</a>']
         if k > 0:
@@ -407,13 +449,19 @@ def book_main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--mathjax", default=None, help="MathJax address for the pages (default: nbconvert's CDN)"
     )
+    parser.add_argument(
+        "--copies",
+        action="store_true",
+        help="also write each executed chapter to notebooks/executed/ (committed, for the web page)",
+    )
     args = parser.parse_args(argv)
     if not notebooks(None, args.only):
         print(f"no chapters matching {args.only}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     try:
-        seconds = build_book(args.out, args.only, timeout=args.timeout, mathjax=args.mathjax)
+        copies = repo_root() / "notebooks" / "executed" if args.copies else None
+        seconds = build_book(args.out, args.only, timeout=args.timeout, mathjax=args.mathjax, copies=copies)
     except Exception as err:  # papermill's error names the failing cell; the page is not written
         print(f"error: {type(err).__name__}: {str(err).strip().splitlines()[-1][:300]}", file=sys.stderr)
         return 1

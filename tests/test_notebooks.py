@@ -23,6 +23,8 @@ from metareg.notebooks import (
     notebooks,
     parameter_names,
     prepare,
+    source_digest,
+    stale_copies,
     tiny_parameters,
 )
 
@@ -111,6 +113,35 @@ def test_check_quotes_names_every_stale_number():
     check_quotes([("1.23", "9.99")], at_defaults=False)
     with pytest.raises(AssertionError, match=r"1.23 \(now 1.24\), 5% \(now 6%\)"):
         check_quotes([("1.23", "1.24"), ("0.5", "0.5"), ("5%", "6%")])
+
+
+def test_executed_copies_are_fresh():
+    """Each chapter's executed copy in notebooks/executed/ was made from the chapter's current
+    source; `python notebooks/build_book.py 05 --copies` remakes one, `--copies` alone all."""
+    stale = stale_copies(ROOT / "notebooks" / "executed", ROOT / "notebooks")
+    changed = {k: v for k, v in stale.items() if v != "no executed copy"}
+    assert not changed, "stale executed copies: " + "; ".join(f"{k}: {v}" for k, v in changed.items())
+    assert len(stale) < len(NOTEBOOKS), "no executed copy at all"
+
+
+def test_source_digest_ignores_outputs_and_ids_not_sources(tmp_path):
+    nb = json.loads(NOTEBOOKS[0].read_text())
+    digest = source_digest(nb)
+    executed = json.loads(json.dumps(nb))
+    for k, cell in enumerate(executed["cells"]):
+        cell["id"] = f"x{k}"
+        if cell["cell_type"] == "code":
+            cell["outputs"] = [{"output_type": "stream", "name": "stdout", "text": ["1\n"]}]
+            cell["execution_count"] = k
+    assert source_digest(executed) == digest
+    executed["cells"][-1]["source"] = ["changed"]
+    assert source_digest(executed) != digest
+    (tmp_path / "copies").mkdir()
+    (tmp_path / NOTEBOOKS[0].name).write_text(json.dumps(nb))
+    assert stale_copies(tmp_path / "copies", tmp_path) == {NOTEBOOKS[0].name: "no executed copy"}
+    nb["metadata"]["metareg"] = {"source_digest": digest}
+    (tmp_path / "copies" / NOTEBOOKS[0].name).write_text(json.dumps(nb))
+    assert stale_copies(tmp_path / "copies", tmp_path) == {}
 
 
 def test_unknown_parameter_is_refused(tmp_path, capsys):
