@@ -63,11 +63,12 @@ def test_seeds_verdict_shipping_and_reuse_of_shipped_models(tmp_path, monkeypatc
     assert rows["F3D"]["num_samples"] == rows["F3D (seed 0)"]["num_samples"] == 8
     assert isinstance(rows["F3D"]["num_samples"], int)
     assert any(n.startswith("verdict: mean EPE F3D - ours") for n in first["notes"])
-    # Seed 0 is shipped: weights only, with its configuration, logs and card; seed 1 is not.
+    # Every seed is shipped: weights only, with its configuration, logs and card.
     folder = shipped / "synthshapes40"
     names = sorted(p.name for p in folder.iterdir())
+    runs = ("f3d", "meta_v16", "f3d_seed1", "meta_v16_seed1")
     assert names == sorted(
-        f"{r}{ext}" for r in ("f3d", "meta_v16") for ext in (".pt", ".yaml", ".train.csv", ".val.csv", ".md")
+        f"{r}{ext}" for r in runs for ext in (".pt", ".yaml", ".train.csv", ".val.csv", ".md")
     )
     state = load_checkpoint(folder / "f3d.pt")
     assert "optimizer" not in state and state["step"] == 6 and state["extra"]["train_seconds"] > 0
@@ -82,13 +83,17 @@ def test_seeds_verdict_shipping_and_reuse_of_shipped_models(tmp_path, monkeypatc
         and record["pairing"] == "one_to_one"
     )
     assert len(record["shape_config_digest"]) == 12
-    # A fresh runs folder reuses the shipped runs and trains only what is not shipped ...
-    again = reproduce("table2", "tinyseeds", runs=tmp_path / "runs2", **common)["table2"]["runs"]
-    assert (
-        again["synthshapes40/f3d"]["reused"] == "shipped"
-        and again["synthshapes40/meta_v16"]["reused"] == "shipped"
-    )
-    assert not again["synthshapes40/f3d_seed1"].get("reused")
+    # A fresh runs folder gives the table back from the shipped runs by evaluation alone ...
+    again = reproduce("table2", "tinyseeds", runs=tmp_path / "runs2", **common)["table2"]
+    assert all(again["runs"][f"synthshapes40/{r}"]["reused"] == "shipped" for r in runs)
+    assert again["ours"]["ours"]["epe"] == pytest.approx(rows["ours"]["epe"], abs=1e-6)
+    again = again["runs"]
+    # ... and so does Table 3, every seed under every noise, with the mean and the range
+    noisy = reproduce("table3", "tinyseeds", runs=tmp_path / "runs2", **common)["table3"]
+    assert {f"ours + G.D. (seed {s})" for s in (0, 1)} <= set(noisy["ours"])
+    mean = (noisy["ours"]["F3D + P.O. (seed 0)"]["epe"] + noisy["ours"]["F3D + P.O. (seed 1)"]["epe"]) / 2
+    assert noisy["ours"]["F3D + P.O."]["epe"] == pytest.approx(mean)
+    assert any(n.startswith("P.O.: EPE per seed F3D") and "range" in n for n in noisy["notes"])
     # ... and with retrain, the shipped ones too.
     third = reproduce("table2", "tinyseeds", runs=tmp_path / "runs3", retrain=True, **common)["table2"][
         "runs"

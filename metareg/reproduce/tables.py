@@ -108,17 +108,33 @@ def _table2(r: Reproduction, started):
             f"rows F3D and ours: the mean over seeds 0-{len(pairs) - 1}; one row per seed below them"
         )
         notes += _spread_notes({name: [v["epe"] for v in values] for name, values in per_seed.items()})
-    r.ship_runs(specs[:2])
+    r.ship_runs(specs)  # every seed, so that the table comes back by evaluation alone
     return r.write("table2", rows, notes, started)
 
 
 def _table3(r: Reproduction, started):
-    ds, specs, [((fc, f3d), (mc, meta))] = _table2_models(r)
-    r.ship_runs(specs)  # Table 2's seed-0 models: shippable before Table 2's other seeds finish
-    rows = {}
-    for noise, label in NOISE_LABEL.items():
-        rows[f"F3D + {label}"] = r.evaluate(model_predictor(f3d), ds, fc, noise=noise)
-        rows[f"ours + {label}"] = r.evaluate(model_predictor(meta), ds, mc, noise=noise)
+    ds, specs, pairs = _table2_models(r, r.p.seeds)
+    r.ship_runs(specs)  # Table 2's models: shippable before Table 2 itself is written
+    per_seed: dict[str, list[dict]] = {}
+    for (fc, f3d), (mc, meta) in pairs:
+        for noise, label in NOISE_LABEL.items():
+            per_seed.setdefault(f"F3D + {label}", []).append(
+                r.evaluate(model_predictor(f3d), ds, fc, noise=noise)
+            )
+            per_seed.setdefault(f"ours + {label}", []).append(
+                r.evaluate(model_predictor(meta), ds, mc, noise=noise)
+            )
+    if len(pairs) == 1:
+        rows = {name: values[0] for name, values in per_seed.items()}
+        models = "models: the Table 2 models (seed 0), no retraining"
+    else:
+        rows = {name: _mean_rows(values) for name, values in per_seed.items()}
+        for name, values in per_seed.items():
+            rows.update({f"{name} (seed {s})": v for s, v in enumerate(values)})
+        models = (
+            f"models: the Table 2 models of seeds 0-{len(pairs) - 1}, no retraining; the rows without a "
+            "seed are the mean over the seeds, one row per seed below them"
+        )
     notes = [
         f"data: {ds} unseen categories 20-39 with noise on source and target of the 2048-point pair: "
         "G.D. Gaussian std 0.05; D.I. a random source point and its moved position, the source keeping "
@@ -126,11 +142,21 @@ def _table3(r: Reproduction, started):
         "paper's 'a point ... from both the source and target'); D.I. (two centres) 1536 nearest "
         "points of a random source point and of an independent random target point; P.O. 148 uniform "
         "outliers in [-10, 10]^3",
-        "models: the Table 2 models (seed 0), no retraining",
+        models,
         "clouds larger than the model's input size are then sub-sampled to it (seeded per pair), one-to-"
         "one: the target keeps the images of the kept source points (filled with points that are the "
         "image of none: outliers, the other crop's part)",
     ]
+    if len(pairs) > 1:
+        for label in NOISE_LABEL.values():
+            epe = {m: [v["epe"] for v in per_seed[f"{m} + {label}"]] for m in ("F3D", "ours")}
+            listed = {m: ", ".join(f"{v:.4f}" for v in e) for m, e in epe.items()}
+            ranges = {m: max(e) - min(e) for m, e in epe.items()}
+            gap = sum(epe["F3D"]) / len(epe["F3D"]) - sum(epe["ours"]) / len(epe["ours"])
+            notes.append(
+                f"{label}: EPE per seed F3D {listed['F3D']} (range {ranges['F3D']:.4f}), ours "
+                f"{listed['ours']} (range {ranges['ours']:.4f}); mean F3D - ours {gap:.4f}"
+            )
     return r.write("table3", rows, notes, started)
 
 
