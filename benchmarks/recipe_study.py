@@ -7,7 +7,7 @@ steps, ``Reproduction("long").config(meta=True)``) with one reading of the paper
     alignment    the unsupervised alignment loss Chamfer(S + v, G) at weight 1
     kl_0.3       the VAE's KL term weighted by 0.3 (the paper's lambda) instead of 1e-3
 
-The reference, ``today``, is that configuration itself: the run ``meta_v128_one_to_one`` of
+The reference, ``reference``, is that configuration itself: the run ``meta_v128_one_to_one`` of
 ``results/long/runs/synthshapes40`` (its logs are committed there, so it is not retrained here), and
 its seeds 1 and 2 give the seed-to-seed spread. Every run validates on the same 200 held-out pairs of
 the *training* categories every 500 steps, as ``reproduce`` does; the test split is never read.
@@ -35,8 +35,8 @@ import yaml
 REPOSITORY = Path(__file__).resolve().parents[1]
 REFERENCE = REPOSITORY / "results" / "long" / "runs" / "synthshapes40"
 #: the reference run and its other seeds, as `reproduce table2 --preset long` trained them
-TODAY = {"today": "meta_v128_one_to_one"}
-SEEDS = {"today_seed1": "meta_v128_seed1_one_to_one", "today_seed2": "meta_v128_seed2_one_to_one"}
+REFERENCE_RUN = {"reference": "meta_v128_one_to_one"}
+SEEDS = {"reference_seed1": "meta_v128_seed1_one_to_one", "reference_seed2": "meta_v128_seed2_one_to_one"}
 
 # name -> (overrides of the long preset's seed-0 configuration of ours, what it reads)
 VARIANTS: dict[str, tuple[dict, str]] = {
@@ -146,19 +146,22 @@ def report(root: Path, out: Path) -> None:
                     shutil.copyfile(src / f, dst / f)
         if (dst / "val.csv").exists():
             runs[name] = dst / "val.csv"
-    refs = {n: REFERENCE / r / "val.csv" for n, r in {**TODAY, **SEEDS}.items()}
+    refs = {n: REFERENCE / r / "val.csv" for n, r in {**REFERENCE_RUN, **SEEDS}.items()}
     summary = {n: _summary(_val(p)) for n, p in {**refs, **runs}.items()}
-    seeds = [summary[n]["val_epe_last3"] for n in ("today", *SEEDS)]
+    seeds = [summary[n]["val_epe_last3"] for n in ("reference", *SEEDS)]
     spread = round(max(seeds) - min(seeds), 4)
+    reference_rows = _val(refs["reference"])
     for name in runs:
-        summary[name]["complete"] = summary[name]["steps"] >= 6000
-        summary[name]["against_today"] = round(
-            summary[name]["val_epe_last3"] - summary["today"]["val_epe_last3"], 4
-        )
+        steps = summary[name]["steps"]
+        summary[name]["complete"] = steps >= int(reference_rows[-1]["step"])
+        # at equal steps: the reference's last three checks up to the variant's last one
+        at = _summary([r for r in reference_rows if r["step"] <= steps])
+        summary[name]["reference_last3_at_same_steps"] = at["val_epe_last3"]
+        summary[name]["against_reference"] = round(summary[name]["val_epe_last3"] - at["val_epe_last3"], 4)
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, path in {**refs, **runs}.items():
         rows = _val(path)
-        style = {"color": "0.6", "lw": 1} if name in SEEDS else {"lw": 2 if name == "today" else 1.5}
+        style = {"color": "0.6", "lw": 1} if name in SEEDS else {"lw": 2 if name == "reference" else 1.5}
         ax.plot([r["step"] for r in rows], [r["epe"] for r in rows], label=name, **style)
     ax.set_xlabel("step (batch 16)")
     ax.set_ylabel("validation EPE (200 pairs of the training categories)")
@@ -175,18 +178,18 @@ def report(root: Path, out: Path) -> None:
     result = {"seed_spread_last3": spread, "runs": summary, "variants": variants, "provenance": prov}
     (out / "recipe.json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [
-        "| run | reading | steps | val EPE, last 3 checks | final | best | against today |",
+        "| run | reading | steps | val EPE, last 3 checks | final | best | vs reference, same steps |",
         "|---|---|---|---|---|---|---|",
     ]
     for name, s in summary.items():
-        what = variants.get(name, "today's recipe" + (" (another seed)" if name in SEEDS else ""))
-        delta = f"{s['against_today']:+.4f}" if "against_today" in s else "-"
+        what = variants.get(name, "the long preset's recipe" + (" (another seed)" if name in SEEDS else ""))
+        delta = f"{s['against_reference']:+.4f}" if "against_reference" in s else "-"
         lines.append(
             f"| {name} | {what} | {s['steps']} | {s['val_epe_last3']:.4f} | {s['val_epe_final']:.4f} "
             f"| {s['val_epe_best']:.4f} | {delta} |"
         )
     lines.append("")
-    lines.append(f"Seed spread of today's recipe (seeds 0-2, last 3 checks): {spread:.4f}.")
+    lines.append(f"Seed spread of the long preset's recipe (seeds 0-2, last 3 checks): {spread:.4f}.")
     lines += ["", provenance_line(prov) + " (the report; each run's own start is in its checkpoint)"]
     (out / "recipe.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
