@@ -35,6 +35,7 @@ __all__ = [
     "plot_interpolation",
     "plot_ball_vs_knn",
     "plot_against",
+    "view_clouds",
     "COLORS",
 ]
 
@@ -668,3 +669,111 @@ def _render_matplotlib(source, target, warped, path: Path, title: str | None) ->
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+_VIEW_JS = """
+(function () {
+  const data = %(data)s, cv = document.getElementById("%(id)s"), ctx = cv.getContext("2d");
+  const W = cv.width, H = cv.height, shown = data.map(() => true);
+  let yaw = 0.5, pitch = 0.35, zoom = 1, drag = null, lo = [1e9, 1e9, 1e9], hi = [-1e9, -1e9, -1e9];
+  data.forEach(d => { for (let i = 0; i < d.xyz.length; i++) {
+    lo[i %% 3] = Math.min(lo[i %% 3], d.xyz[i]); hi[i %% 3] = Math.max(hi[i %% 3], d.xyz[i]); } });
+  const c = [0, 1, 2].map(k => (lo[k] + hi[k]) / 2);
+  let r = 0;  // the radius of the sphere around the centre that holds every point: no turn leaves the frame
+  data.forEach(d => { for (let i = 0; i < d.xyz.length; i += 3) r = Math.max(r, Math.hypot(
+    d.xyz[i] - c[0], d.xyz[i + 1] - c[1], d.xyz[i + 2] - c[2])); });
+  r = r || 1;
+  function draw() {
+    ctx.fillStyle = "#ffffff"; ctx.fillRect(0, 0, W, H);
+    const cy = Math.cos(yaw), sy = Math.sin(yaw), cp = Math.cos(pitch), sp = Math.sin(pitch);
+    const s = zoom * 0.45 * Math.min(W, H) / r, pts = [];
+    data.forEach((d, k) => { if (!shown[k]) return;
+      for (let i = 0; i < d.xyz.length / 3; i++) {
+        const x = d.xyz[3 * i] - c[0], y = d.xyz[3 * i + 1] - c[1], z = d.xyz[3 * i + 2] - c[2];
+        const x1 = cy * x + sy * z, z1 = -sy * x + cy * z;
+        pts.push([x1, cp * y - sp * z1, sp * y + cp * z1, d.colors[i] || d.color]); } });
+    pts.sort((a, b) => a[2] - b[2]);
+    for (const q of pts) { ctx.fillStyle = q[3];
+      ctx.fillRect(W / 2 + q[0] * s - %(ps)s / 2, H / 2 - q[1] * s - %(ps)s / 2, %(ps)s, %(ps)s); }
+  }
+  cv.onmousedown = e => { drag = [e.clientX, e.clientY]; };
+  window.addEventListener("mouseup", () => { drag = null; });
+  cv.onmousemove = e => { if (!drag) return;
+    yaw += (e.clientX - drag[0]) * 0.01; pitch += (e.clientY - drag[1]) * 0.01;
+    drag = [e.clientX, e.clientY]; draw(); };
+  cv.onwheel = e => { e.preventDefault(); zoom *= Math.exp(-e.deltaY * 0.001); draw(); };
+  const legend = document.getElementById("%(id)s-legend");
+  data.forEach((d, k) => { const l = document.createElement("label"), b = document.createElement("input");
+    b.type = "checkbox"; b.checked = true; b.onchange = () => { shown[k] = b.checked; draw(); };
+    l.style.marginRight = "1em"; l.style.color = d.color; l.append(b, " " + d.name); legend.append(l); });
+  draw();
+})();
+"""
+
+
+def view_clouds(
+    clouds: dict,
+    values: dict | None = None,
+    up: str = "y",
+    size: int = 480,
+    point_size: int = 3,
+    title: str | None = None,
+):
+    """An interactive 3D view of point clouds: drag to turn, wheel to zoom, tick a cloud on or off.
+
+    clouds: name -> (N, 3) cloud, drawn in the paper's colours for the names 'source', 'target'
+    and 'source + flow' (red, green, blue), else in matplotlib's cycle. values: name -> (N,)
+    per-point values (e.g. the error ||v - v*||) that colour that cloud instead, on one inferno
+    scale over all of them (light: small, dark: large). up: the axis drawn upwards ('y', '-y' or 'z').
+
+    Returns an IPython HTML object: a canvas and a few dozen lines of plain JavaScript with the
+    points embedded, no library and no network, so it works offline. JupyterLab runs it in the
+    session and nbconvert's HTML pages (the book) when they are opened; a viewer that runs no
+    JavaScript (the repository's web page) shows only its text.
+    """
+    import json
+    import uuid
+
+    from IPython.display import HTML
+    from matplotlib import colormaps
+    from matplotlib.colors import Normalize, to_hex
+
+    if up not in ("y", "-y", "z"):
+        raise ValueError(f"up must be 'y', '-y' or 'z', got {up!r}.")
+    values = {k: as_numpy(v).reshape(-1) for k, v in (values or {}).items()}
+    scale = (
+        Normalize(min(float(v.min()) for v in values.values()), max(float(v.max()) for v in values.values()))
+        if values
+        else None
+    )
+    named = {"source": RED, "target": GREEN, "source + flow": BLUE}
+    data = []
+    for k, (name, cloud) in enumerate(clouds.items()):
+        xyz = as_numpy(cloud).reshape(-1, 3).astype(float)  # (N, 3)
+        xyz = {"y": xyz, "-y": xyz * [1, -1, -1], "z": xyz[:, [0, 2, 1]] * [1, 1, -1]}[up]
+        colors = [to_hex(colormaps["inferno_r"](scale(v))) for v in values[name]] if name in values else []
+        data.append(
+            {
+                "name": name,
+                "color": named.get(name, f"C{k}") if not colors else "#333333",
+                "colors": colors,
+                "xyz": [round(float(x), 4) for x in xyz.reshape(-1)],
+            }
+        )
+    for d in data:
+        if d["color"].startswith("C"):
+            d["color"] = to_hex(d["color"])
+    view = f"view-{uuid.uuid4().hex[:8]}"
+    heading = f"<div style='font-weight:bold'>{title}</div>" if title else ""
+    scale_note = (
+        f"<span style='font-size:85%'> colour: {scale.vmin:.3g} (light) to {scale.vmax:.3g} (dark)</span>"
+        if scale
+        else ""
+    )
+    script = _VIEW_JS % {"data": json.dumps(data), "id": view, "ps": int(point_size)}
+    return HTML(
+        f"<div>{heading}<canvas id='{view}' width='{size}' height='{size}' "
+        f"style='border:1px solid #ddd; cursor:grab'></canvas>"
+        f"<div id='{view}-legend' style='font-family:sans-serif; font-size:90%'>{scale_note}</div>"
+        f"<script>{script}</script></div>"
+    )
