@@ -358,7 +358,16 @@ def icp_batch(
         b = -np.einsum("hni,hni->hn", moved - q, n)
         Aw = A * w[..., None]
         system = np.einsum("hni,hnj->hij", Aw, A) + 1e-9 * np.eye(6)[None]
-        x = np.linalg.solve(system, np.einsum("hni,hn->hi", Aw, b)[..., None])[..., 0]  # (H, 6)
+        rhs = np.einsum("hni,hn->hi", Aw, b)
+        try:
+            x = np.linalg.solve(system, rhs[..., None])[..., 0]  # (H, 6)
+        except np.linalg.LinAlgError:  # a start kept too few matches to fix a motion: it stays put
+            x = np.zeros((H, 6))
+            for h in range(H):
+                try:
+                    x[h] = np.linalg.solve(system[h], rhs[h])
+                except np.linalg.LinAlgError:
+                    pass
         dR = _rodrigues(x[:, :3])
         R = dR @ R
         t = np.einsum("hij,hj->hi", dR, t) + x[:, 3:]

@@ -108,6 +108,42 @@ def test_icp_batch_matches_one_start_at_a_time():
         np.testing.assert_allclose(tb[h], t1, atol=1e-7)
 
 
+def test_icp_batch_keeps_a_start_whose_system_is_singular(monkeypatch):
+    """One start whose 6 x 6 system cannot be solved (too few matches) must not stop the others:
+    it stays where it is, the others move as they would alone."""
+    from scipy.spatial import cKDTree
+
+    import metareg.refine as refine
+
+    R = euler_to_matrix(*np.radians([10.0, -8.0, 6.0]))
+    s, target, t = _lopsided_pair(R)
+    tree = cKDTree(target)
+    normals = estimate_normals(target, tree=tree)
+    starts, t0 = np.stack([np.eye(3), np.eye(3)]), np.stack([t, t + 1.0])
+    expected = icp_batch(s, starts, t0, tree, normals, iterations=1)
+    solve = np.linalg.solve
+
+    def singular_second(a, b):
+        if a.ndim == 3 or np.allclose(a, first_system[1]):
+            raise np.linalg.LinAlgError("Singular matrix")
+        return solve(a, b)
+
+    moved = np.einsum("hij,nj->hni", starts, s) + t0[:, None]
+    d, j = tree.query(moved.reshape(-1, 3))
+    d, j = d.reshape(2, -1), j.reshape(2, -1)
+    w = (d <= 2.5 * np.median(d, axis=1, keepdims=True)).astype(float)
+    n = normals[j]
+    A = np.concatenate([np.cross(moved, n), n], axis=2) * w[..., None]
+    first_system = np.einsum(
+        "hni,hnj->hij", A, np.concatenate([np.cross(moved, n), n], axis=2)
+    ) + 1e-9 * np.eye(6)
+    monkeypatch.setattr(refine.np.linalg, "solve", singular_second)
+    Rb, tb = icp_batch(s, starts, t0, tree, normals, iterations=1)
+    np.testing.assert_allclose(Rb[0], expected[0][0], atol=1e-9)
+    np.testing.assert_allclose(Rb[1], np.eye(3))
+    np.testing.assert_allclose(tb[1], t0[1])
+
+
 @pytest.mark.parametrize(
     "axis, degrees", [((1.0, 0.0, 0.0), 170.0), ((0.0, 1.0, 0.0), 180.0), ((1.0, -1.0, 2.0), 150.0)]
 )
