@@ -44,6 +44,23 @@ def test_any_rotation_pairs_are_the_same_pairs_turned_anywhere():
     assert max(angles) > 100  # uniform over SO(3): most rotations are large (median about 126)
 
 
+def test_partial_views_are_disjoint_halves_cropped_around_their_own_centres():
+    for cond, keep in registration.PARTIAL.items():
+        s, t, R, tr = registration.make_pair(5, cond)
+        assert len(s) == len(t) == round(keep * 1024)
+        # the same shape, pose and samplings as the clean pair: each half of it, cropped
+        clean_s, clean_t, R_clean, tr_clean = registration.make_pair(5, "clean")
+        np.testing.assert_array_equal(R, R_clean)
+        assert np.isin(s, clean_s[:1024]).all(axis=1).all()
+        assert np.linalg.norm(t[:, None] - clean_t[None, :1024], axis=2).min(axis=1).max() < 1e-9
+    # independent centres: the two views of the 50 % pair cover different parts of the shape
+    s, t, R, tr = registration.make_pair(5, "part50")
+    assert np.linalg.norm(s.mean(0) - ((t - tr) @ R).mean(0)) > 0.5
+    s2, t2, R2, tr2 = registration.make_pair(5, "part50-any")
+    np.testing.assert_array_equal(s, s2)
+    np.testing.assert_allclose(t2, (t - tr) @ R @ R2.T + tr, atol=1e-9)
+
+
 def test_iterations_study_reports_each_setting_and_restores_the_polish(tiny_model):
     kept = reg.SELECT_TOLERANCE, reg.POLISH_TOLERANCE
     text = registration.iterations_study(
