@@ -135,9 +135,9 @@ SCREEN_TARGET_POINTS = 4096
 #: Open3D's tutorial setting), normals from NORMAL_NEIGHBOURS neighbours, FPFH within
 #: FEATURE_RADIUS (five cubes, as there); RANSAC on RANSAC_TRIPLES triples of mutual matches, and
 #: its RANSAC_KEEP best motions join the screen's hypotheses. Chosen on pairs of the training
-#: categories (``benchmarks/registration.py``'s partial views): wider descriptors (4 instead of
-#: 2.5), 20,000 triples, 5 kept, or the motions polished without the screen changed no share by
-#: more than a pair in 20.
+#: categories (``benchmarks/registration.py``'s partial views, 20 pairs each): wider descriptors
+#: (4 instead of 2.5), 5 kept, or the motions polished without the screen changed the share under
+#: 2 degrees by at most a pair; 20,000 triples found a motion within 10 degrees in as many pairs.
 FEATURE_POINTS, FEATURE_VOXEL, NORMAL_NEIGHBOURS, FEATURE_RADIUS = 5000, 0.5, 16, 2.5
 RANSAC_TRIPLES, RANSAC_KEEP = 10000, 10
 #: The last polish keeps the matches nearer than OVERLAP_TRIM times their median distance (or
