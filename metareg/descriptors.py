@@ -24,8 +24,10 @@ Normals by PCA have arbitrary signs, and FPFH depends on them: here they point a
 cloud's centroid (:func:`orient_normals`), which turns with the cloud, so the descriptors of a
 turned cloud are the same.
 
-Everything is numpy on one pair, (N, 3) float64, with scipy's k-d tree for every neighbour search
-(as :mod:`metareg.refine`); RANSAC draws from the generator it is given (deterministic for a seed).
+Everything is numpy on one pair, (N, 3) float64, with scipy's k-d tree for the neighbours in
+space (as :mod:`metareg.refine`) and an exhaustive search for the nearest descriptor (33
+dimensions, where a tree prunes little); RANSAC draws from the generator it is given
+(deterministic for a seed).
 """
 
 from __future__ import annotations
@@ -35,7 +37,16 @@ from scipy.spatial import cKDTree
 
 from .refine import estimate_normals
 
-__all__ = ["BINS", "downsample", "orient_normals", "pair_features", "fpfh", "match", "ransac"]
+__all__ = [
+    "BINS",
+    "downsample",
+    "orient_normals",
+    "oriented_normals",
+    "pair_features",
+    "fpfh",
+    "match",
+    "ransac",
+]
 
 #: Bins per angle of the histogram (three angles: 3 x BINS channels).
 BINS = 11
