@@ -123,6 +123,10 @@ def fpfh(
     """
     if not radius > 0:
         raise ValueError(f"radius must be positive, got {radius}.")
+    if normals.shape != points.shape or points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(
+            f"points and normals must both be (N, 3) arrays, got shapes {points.shape} and {normals.shape}."
+        )
     from scipy.sparse import csr_matrix
 
     N = len(points)
@@ -161,6 +165,15 @@ def match(source_features: np.ndarray, target_features: np.ndarray, mutual: bool
     Every source descriptor's nearest target descriptor; with ``mutual``, only pairs that are each
     other's nearest (fewer matches, far fewer of them wrong).
     """
+    if (
+        source_features.ndim != 2
+        or target_features.ndim != 2
+        or source_features.shape[1] != target_features.shape[1]
+    ):
+        raise ValueError(
+            f"source_features and target_features must be (N, C) and (M, C) arrays with the same C, got "
+            f"shapes {source_features.shape} and {target_features.shape}."
+        )
     to_target = _nearest(source_features, target_features)
     pairs = np.stack([np.arange(len(source_features)), to_target], axis=1)
     if mutual:

@@ -108,6 +108,10 @@ def test_downsample_keeps_one_centroid_per_cube():
         D.downsample(pts, 0.0)
     with pytest.raises(ValueError, match="radius must be positive"):
         D.fpfh(pts, pts, -1.0)
+    with pytest.raises(ValueError, match="points and normals must both be"):
+        D.fpfh(pts, pts[:3], 1.0)
+    with pytest.raises(ValueError, match="the same C"):
+        D.match(np.zeros((4, 33)), np.zeros((5, 32)))
 
 
 def test_match_keeps_mutual_nearest_descriptors_only():
