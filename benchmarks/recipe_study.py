@@ -35,7 +35,7 @@ import yaml
 REPOSITORY = Path(__file__).resolve().parents[1]
 REFERENCE = REPOSITORY / "results" / "long" / "runs" / "synthshapes40"
 #: the reference run and its other seeds, as `reproduce table2 --preset long` trained them
-REFERENCE_RUN = {"reference": "meta_v128_one_to_one"}
+TRAINED = {"reference": "meta_v128_one_to_one"}
 SEEDS = {"reference_seed1": "meta_v128_seed1_one_to_one", "reference_seed2": "meta_v128_seed2_one_to_one"}
 
 # name -> (overrides of the long preset's seed-0 configuration of ours, what it reads)
@@ -60,10 +60,13 @@ def _merge(a: dict, b: dict) -> dict:
 
 
 def base_config() -> dict:
-    """The long preset's seed-0 configuration of ours, as ``reproduce`` builds it."""
-    from metareg.reproduce.runner import Reproduction
+    """The reference run's configuration: the long preset's seed-0 ours as ``reproduce`` built it
+    for that run (read from its committed config.yaml, so that a later change of the preset, such
+    as adopting a reading measured here, cannot change a variant's configuration under a run
+    that resumes)."""
+    from metareg.core.config import load_config
 
-    return Reproduction("long", progress=False).config(meta=True, seed=0).to_dict()
+    return load_config(REFERENCE / TRAINED["reference"] / "config.yaml").validate().to_dict()
 
 
 def _command(name: str, root: Path, data_root: str) -> list[str]:
@@ -146,7 +149,7 @@ def report(root: Path, out: Path) -> None:
                     shutil.copyfile(src / f, dst / f)
         if (dst / "val.csv").exists():
             runs[name] = dst / "val.csv"
-    refs = {n: REFERENCE / r / "val.csv" for n, r in {**REFERENCE_RUN, **SEEDS}.items()}
+    refs = {n: REFERENCE / r / "val.csv" for n, r in {**TRAINED, **SEEDS}.items()}
     summary = {n: _summary(_val(p)) for n, p in {**refs, **runs}.items()}
     seeds = [summary[n]["val_epe_last3"] for n in ("reference", *SEEDS)]
     spread = round(max(seeds) - min(seeds), 4)

@@ -1,0 +1,55 @@
+"""The recipe study (`benchmarks/recipe_study.py`): each variant is the reference, one reading changed."""
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+study = pytest.importorskip("recipe_study")
+
+from metareg.core.config import config_from_dict, load_config  # noqa: E402
+from metareg.reproduce import Reproduction  # noqa: E402
+
+
+def _flat(d, prefix=""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _flat(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+def test_the_reference_is_the_long_presets_seed0_ours_on_one_to_one_pairs():
+    base = config_from_dict(study.base_config())
+    assert base == Reproduction("long", progress=False).config(meta=True, seed=0)
+    assert base.train.pairing == "one_to_one" and base.meta.enabled
+
+
+@pytest.mark.parametrize(
+    ("name", "field", "value"),
+    [
+        ("theta2_all", "meta.meta_layers", ["*"]),
+        ("alignment", "loss.chamfer_weight", 1.0),
+        ("kl_0.3", "loss.kl_weight", 0.3),
+    ],
+)
+def test_each_variant_changes_exactly_its_reading(tmp_path, name, field, value):
+    cmd = study._command(name, tmp_path, str(tmp_path / "data"))
+    variant = load_config(Path(cmd[cmd.index("--config") + 1]))
+    base, changed = dict(_flat(study.base_config())), dict(_flat(variant.to_dict()))
+    differ = {k: changed[k] for k in base if base[k] != changed[k]}
+    assert differ == {field: value if field != "meta.meta_layers" else tuple(value)} or differ == {
+        field: value
+    }
+    assert "--resume" not in cmd and cmd[cmd.index("--pairing") + 1] == "one_to_one"
+    # theta_2 over every layer reaches the feature propagation and the head, which the reference leaves out
+    if name == "theta2_all":
+        from metareg.core.learner import RegistrationLearner
+
+        learner = RegistrationLearner(variant.learner)
+        keys = learner.meta_layer_shapes(tuple(variant.meta.meta_layers))
+        reference = learner.meta_layer_shapes(tuple(config_from_dict(study.base_config()).meta.meta_layers))
+        assert {k for k in keys if k.startswith(("fp", "head"))} and not any(
+            k.startswith(("fp", "head")) for k in reference
+        )
