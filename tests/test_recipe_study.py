@@ -39,9 +39,7 @@ def test_each_variant_changes_exactly_its_reading(tmp_path, name, field, value):
     variant = load_config(Path(cmd[cmd.index("--config") + 1]))
     base, changed = dict(_flat(study.base_config())), dict(_flat(variant.to_dict()))
     differ = {k: changed[k] for k in base if base[k] != changed[k]}
-    assert differ == {field: value if field != "meta.meta_layers" else tuple(value)} or differ == {
-        field: value
-    }
+    assert differ == {field: tuple(value) if isinstance(value, list) else value}
     assert "--resume" not in cmd and cmd[cmd.index("--pairing") + 1] == "one_to_one"
     # theta_2 over every layer reaches the feature propagation and the head, which the reference leaves out
     if name == "theta2_all":
