@@ -48,7 +48,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 import warnings
 from pathlib import Path
@@ -62,6 +61,8 @@ from metareg.core.baselines import icp as torch_icp
 from metareg.data.modelnet import euler_to_matrix
 from metareg.data.synthshapes import make_mesh
 from metareg.engine.checkpoint import load_model
+from metareg.provenance import cpu_name, provenance_line
+from metareg.provenance import provenance as metareg_provenance
 from metareg.refine import alignment_quality, rotation_angle_deg
 from metareg.register import DEFAULT_CHECKPOINT, default_inlier_threshold, register
 from metareg.reproduce.runner import shown_path
@@ -831,43 +832,11 @@ def summary_table(folders) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def _commit() -> str:
-    """The repository's commit (short), with '+' when files differ from it, or 'unknown'."""
-    import subprocess
-
-    root = Path(__file__).resolve().parents[1]
-    try:
-        head = subprocess.run(
-            ["git", "rev-parse", "--short=7", "HEAD"], cwd=root, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", "metareg", "benchmarks"],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return head + ("+" if dirty else "")
-
-
 def provenance(command: str) -> str:
-    """One line: date, CPU, threads, commit and the command that wrote a result."""
-    return (
-        f"{time.strftime('%Y-%m-%d')}; {_cpu_name()}, {os.cpu_count()} cores, {torch.get_num_threads()} "
-        f"thread(s); commit {_commit()}; `{command}`"
-    )
+    """The provenance line of a result (metareg.provenance: date, CPU, commit, command), with the
+    threads the timings ran on."""
+    record = metareg_provenance(command=command)
+    return provenance_line(record) + f" ({record['threads']} thread(s))"
 
 
 def main() -> None:
@@ -1040,7 +1009,7 @@ def main() -> None:
         meta = {
             "checkpoint": shown_path(a.checkpoint),
             "pairs": a.pairs,
-            "machine": f"{_cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+            "machine": f"{cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, "
             f"{torch.get_num_threads()} threads",
             "provenance": provenance(command),
         }
