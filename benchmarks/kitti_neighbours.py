@@ -28,7 +28,7 @@ from metareg.core.meta import MetaRegistration
 from metareg.data.named import splits
 from metareg.engine.checkpoint import load_model
 from metareg.engine.evaluate import evaluate, format_table, model_predictor
-from metareg.provenance import provenance
+from metareg.engine.provenance import provenance
 from metareg.reproduce import kitti_config
 
 

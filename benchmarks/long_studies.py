@@ -39,9 +39,14 @@ from metareg.core.baselines import icp_predictor, zero_flow_predictor
 from metareg.core.metrics import fit_rigid
 from metareg.engine.checkpoint import load_model
 from metareg.engine.evaluate import format_table, model_predictor, write_json
-from metareg.provenance import provenance, provenance_line
+from metareg.engine.provenance import provenance, provenance_line, shown_command
 from metareg.refine import rotation_angle_deg
 from metareg.reproduce.runner import Reproduction
+
+
+def _command(a: argparse.Namespace) -> str:
+    """This script's command line as given to main() (which a test may call in its own process)."""
+    return shown_command([__file__, *a.argv])
 
 
 def _reproduction(a: argparse.Namespace, jobs: int = 1) -> Reproduction:
@@ -59,13 +64,14 @@ def seeds(a: argparse.Namespace) -> dict:
     ]
     out = Path(a.out) if a.out else None
     rows = json.loads(out.read_text()) if out is not None and out.exists() else {}
+    rows.pop("provenance", None)  # the file's record of an earlier run: this run writes its own
     for s, (_, _, cfg), model in zip(a.seeds, specs, r.models(specs)):
         rows[f"seed {s}"] = r.evaluate(model_predictor(model), ds, cfg)
         print(f"v = {a.latent} seed {s}: EPE {rows[f'seed {s}']['epe']:.4f}", flush=True)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
-        rows["provenance"] = provenance(r.config(meta=True, latent_dim=a.latent))
-        out.write_text(json.dumps(rows, indent=2, sort_keys=True) + "\n")
+        record = {**rows, "provenance": provenance(r.config(meta=True, latent_dim=a.latent), _command(a))}
+        out.write_text(json.dumps(record, indent=2, sort_keys=True) + "\n")
     return rows
 
 
@@ -80,7 +86,7 @@ def icp(a: argparse.Namespace) -> dict:
     table = format_table(rows, {})
     print(table)
     if a.out:
-        line = provenance_line(provenance())
+        line = provenance_line(provenance(command=_command(a)))
         text = f"# ICP and the zero flow on Table 2's test pairs\n\n{line}\n\n{table}\n"
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
         Path(a.out).write_text(text)
@@ -94,7 +100,7 @@ def reapply(a: argparse.Namespace) -> dict[str, list[np.ndarray]]:
             f"--pairs and --applications must be at least 1, got {a.pairs} and {a.applications}."
         )
     r = _reproduction(a)
-    lines, found = [provenance_line(provenance())], {}
+    lines, found = [provenance_line(provenance(command=_command(a)))], {}
     for path in a.checkpoints:
         if not Path(path).is_file():
             raise ValueError(f"Checkpoint {path} does not exist; expected a .pt file of a shape model.")
@@ -152,7 +158,7 @@ def longer(a: argparse.Namespace) -> dict:
                 "steps": a.steps,
                 "lr_decay_steps": decay_steps,
                 "test": row,
-                "provenance": provenance(c),
+                "provenance": provenance(c, _command(a)),
             },
         )
     return row

@@ -40,7 +40,7 @@ from metareg.data import modelnet40_pairs
 from metareg.data.named import VAL_EVERY, ensure_embedded
 from metareg.engine.batching import eval_loader
 from metareg.engine.checkpoint import load_model
-from metareg.provenance import provenance
+from metareg.engine.provenance import provenance
 
 NEAR_FRACTION = 0.1  # the tenth of the inliers nearest to an outlier
 

@@ -175,7 +175,7 @@ def report(root: Path, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / "recipe_curves.png", dpi=120)
     variants = {n: v[1] for n, v in VARIANTS.items()}
-    from metareg.provenance import provenance, provenance_line
+    from metareg.engine.provenance import provenance, provenance_line
 
     prov = provenance()
     result = {"seed_spread_last3": spread, "runs": summary, "variants": variants, "provenance": prov}

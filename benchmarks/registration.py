@@ -61,8 +61,8 @@ from metareg.core.baselines import icp as torch_icp
 from metareg.data.modelnet import euler_to_matrix
 from metareg.data.synthshapes import make_mesh
 from metareg.engine.checkpoint import load_model
-from metareg.provenance import cpu_name, provenance_line
-from metareg.provenance import provenance as metareg_provenance
+from metareg.engine.provenance import cpu_name, provenance_line
+from metareg.engine.provenance import provenance as metareg_provenance
 from metareg.refine import alignment_quality, rotation_angle_deg
 from metareg.register import DEFAULT_CHECKPOINT, default_inlier_threshold, register
 from metareg.reproduce.runner import shown_path
@@ -833,7 +833,7 @@ def summary_table(folders) -> str:
 
 
 def provenance(command: str) -> str:
-    """The provenance line of a result (metareg.provenance: date, CPU, commit, command), with the
+    """The provenance line of a result (metareg.engine.provenance: date, CPU, commit, command), with the
     threads the timings ran on."""
     record = metareg_provenance(command=command)
     return provenance_line(record) + f" ({record['threads']} thread(s))"

@@ -71,7 +71,7 @@ def _evaluate(args) -> int:
     from .data.named import splits
     from .engine.checkpoint import load_model
     from .engine.evaluate import evaluate, format_table, model_predictor, write_json
-    from .provenance import provenance
+    from .engine.provenance import provenance
     from .reproduce import kitti_config
     from .reproduce.runner import shown_path
 
@@ -124,7 +124,7 @@ def model_name(config) -> str:
 
 
 def _reproduce(args) -> int:
-    from .provenance import shown_command
+    from .engine.provenance import shown_command
     from .reproduce import reproduce
 
     reproduce(

@@ -23,7 +23,9 @@ def test_seeds_reapply_icp_and_longer_on_the_tiny_preset(tmp_path):
     common = ["--preset", "tiny", "--data-root", str(tmp_path / "data"), "--runs", str(tmp_path / "runs")]
     out = tmp_path / "seeds.json"
     rows = studies.main(["seeds", "--latent", "16", "--seeds", "1", "--out", str(out), *common])
-    assert set(json.loads(out.read_text())) == {"seed 1"}
+    written = json.loads(out.read_text())
+    assert set(written) == {"seed 1", "provenance"} and set(rows) == {"seed 1"}
+    assert written["provenance"]["command"].startswith("python benchmarks/long_studies.py seeds")
     assert rows["seed 1"]["num_samples"] > 0
     ckpt = tmp_path / "runs" / "tiny" / "synthshapes40" / "meta_v16_seed1" / "checkpoint.pt"
     assert ckpt.is_file()

@@ -201,7 +201,8 @@ def test_notebook_runs_under_nbval(notebook):
 def test_exercise_runs(notebook, number, change):
     """A "Try it" parameter change, over the chapter's tiny configuration, runs without an error."""
     out = BUILD / "exercises" / f"{notebook.stem}_try{number}.ipynb"
-    prepare(notebook, out, {**tiny_parameters(notebook), **change}, execute=True, timeout=600)
+    # a cell's limit as nbval's for whole chapters: an exercise may train a few hundred tiny steps
+    prepare(notebook, out, {**tiny_parameters(notebook), **change}, execute=True, timeout=1200)
 
 
 def _pair(n: int = 64, seed: int = 0) -> dict:

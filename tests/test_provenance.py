@@ -6,8 +6,8 @@ import subprocess
 
 import pytest
 
-from metareg import provenance as prov
 from metareg.core.config import config_from_dict, preset
+from metareg.engine import provenance as prov
 
 
 def _git(root, *args):

@@ -63,7 +63,7 @@ def run(args) -> int:
         kitti_nsample=args.kitti_nsample,
         log=lambda msg: print(msg, file=sys.stderr, flush=True),
     )
-    from ..provenance import provenance
+    from ..engine.provenance import provenance
 
     result["provenance"] = provenance()
     print(format_report(result))

@@ -2,7 +2,7 @@
 
 ``<name>.md`` beside ``<name>.pt`` is written from the files themselves, never by hand: the
 checkpoint (configuration, steps, and where it came from: the commit, command, date and CPU that
-:mod:`metareg.provenance` recorded when its training started), the logs beside it
+:mod:`metareg.engine.provenance` recorded when its training started), the logs beside it
 (``<name>.train.csv``, ``<name>.val.csv``) and its evaluations (``<name>.eval_*.json``, each
 written by ``python -m metareg evaluate --json``), with the command that gives each number back.
 
@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from ..core.config import config_from_dict
-from ..provenance import REPOSITORY, config_digest
+from .provenance import REPOSITORY, config_digest
 
 __all__ = ["model_card", "write_cards"]
 

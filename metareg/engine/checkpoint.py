@@ -11,7 +11,7 @@ numbers, strings, lists and dicts are accepted. Keys:
     optimizer, scheduler, rng   training state (absent in a model-only export)
     extra    free-form metadata (numbers, strings)
     provenance   where the run came from: {"started": the first process's
-             :func:`metareg.provenance.provenance`, "processes": one entry per process of a
+             :func:`metareg.engine.provenance.provenance`, "processes": one entry per process of a
              resumed run}; absent in checkpoints written before it existed
 """
 
@@ -133,7 +133,7 @@ def export_model(checkpoint: str | Path, out: str | Path, extra: dict | None = N
     as shipped in ``metareg/pretrained``; ``extra`` (plain data) is stored beside the weights."""
     state = load_checkpoint(checkpoint)
     model = {"config": state["config"], "model": state["model"], "step": state["step"], "extra": extra or {}}
-    if "provenance" in state:  # where the run came from (metareg.provenance) travels with its weights
+    if "provenance" in state:  # where the run came from (metareg.engine.provenance) travels with its weights
         model["provenance"] = state["provenance"]
     save_checkpoint(out, model)
     return Path(out)

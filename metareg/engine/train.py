@@ -34,9 +34,9 @@ from ..core.config import Config, save_config
 from ..core.losses import registration_loss
 from ..core.meta import MetaRegistration
 from ..core.metrics import flow_metrics
-from ..provenance import provenance
 from .batching import batch_features, step_loader, with_pairing
 from .checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
+from .provenance import provenance
 
 __all__ = [
     "Trainer",
@@ -181,7 +181,7 @@ class Trainer:
 
         torch.manual_seed(config.train.seed)
         self.step = 0
-        # Where the run came from (metareg.provenance): the first process's record, and one line
+        # Where the run came from (metareg.engine.provenance): the first process's record, and one line
         # per process of a resumed run, so that a checkpoint names the commit and command that made it.
         self.provenance = {"started": provenance(self.config) if not resume else None, "processes": []}
         # Training seconds before this process (a resumed run's earlier processes, up to the

@@ -20,7 +20,7 @@ from ..core.config import Config, LossConfig, config_from_dict
 from ..data.named import EMBEDDED_SIZES, splits
 from ..engine.checkpoint import load_checkpoint, model_from_checkpoint
 from ..engine.evaluate import evaluate, format_table, write_json
-from ..provenance import config_digest, cpu_name, provenance, provenance_line
+from ..engine.provenance import config_digest, cpu_name, provenance, provenance_line
 from .paper import PAPER
 from .presets import REPRO_PRESETS
 

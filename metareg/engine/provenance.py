@@ -28,7 +28,7 @@ from pathlib import Path
 __all__ = ["provenance", "provenance_line", "config_digest", "shown_command", "cpu_name", "git_state"]
 
 #: The repository holding the package (results name files inside it relative to it).
-REPOSITORY = Path(__file__).resolve().parents[1]
+REPOSITORY = Path(__file__).resolve().parents[2]
 
 
 def cpu_name() -> str:
