@@ -138,6 +138,9 @@ def report(root: Path, out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from metareg.engine.provenance import provenance, provenance_line
+
+    prov = provenance()  # before this report rewrites its own files, which would mark the tree changed
     runs: dict[str, Path] = {}
     for name in VARIANTS:
         dst = out / "runs" / name
@@ -175,9 +178,6 @@ def report(root: Path, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / "recipe_curves.png", dpi=120)
     variants = {n: v[1] for n, v in VARIANTS.items()}
-    from metareg.engine.provenance import provenance, provenance_line
-
-    prov = provenance()
     result = {"seed_spread_last3": spread, "runs": summary, "variants": variants, "provenance": prov}
     (out / "recipe.json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [
