@@ -71,9 +71,8 @@ def _evaluate(args) -> int:
     from .data.named import splits
     from .engine.checkpoint import load_model
     from .engine.evaluate import evaluate, format_table, model_predictor, write_json
-    from .engine.provenance import provenance
+    from .engine.provenance import provenance, shown_path
     from .reproduce import kitti_config
-    from .reproduce.runner import shown_path
 
     model, state = load_model(args.checkpoint, args.device)
     config = model.config

@@ -728,7 +728,7 @@ def view_clouds(
 
     Returns an IPython HTML object: a canvas and a few dozen lines of plain JavaScript with the
     points embedded, no library and no network, so it works offline. JupyterLab runs it in the
-    session and nbconvert's HTML pages (the book) when they are opened; a viewer that runs no
+    notebook and nbconvert's HTML pages (the book) when they are opened; a viewer that runs no
     JavaScript (the repository's web page) shows only its text.
     """
     import json

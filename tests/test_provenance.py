@@ -129,10 +129,7 @@ def test_every_shipped_model_has_an_up_to_date_card():
     for pt in sorted(root.rglob("*.pt")):
         card = pt.with_suffix(".md")
         assert card.is_file(), f"{pt.name} has no card: run python -m metareg.engine.card"
-        dataset = "synthshapes40_posed" if pt.name.startswith("tool_") else None
         # the commit line depends on the checkout's history; the rest is read from the files
-        body = [
-            line for line in model_card(pt, dataset).splitlines() if "committed to the repository" not in line
-        ]
+        body = [line for line in model_card(pt).splitlines() if "committed to the repository" not in line]
         have = [line for line in card.read_text().splitlines() if "committed to the repository" not in line]
         assert have == body, f"{card} is stale: run python -m metareg.engine.card"

@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from ..core.config import config_from_dict
-from .provenance import REPOSITORY, config_digest
+from .provenance import REPOSITORY, config_digest, shown_path
 
 __all__ = ["model_card", "write_cards"]
 
@@ -43,15 +43,9 @@ def _rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def _shown(path: Path) -> str:
-    try:
-        return str(path.resolve().relative_to(REPOSITORY))
-    except ValueError:
-        return path.name
-
-
 def _added_by(path: Path) -> str | None:
-    """The last commit that changed ``path`` in this checkout (short hash, date), or None."""
+    """The last commit that changed ``path`` in this checkout (short hash, date), or None: for weights
+    whose stored metadata was amended later, that amendment, not their training."""
     try:
         out = subprocess.run(
             ["git", "-C", str(REPOSITORY), "log", "-1", "--format=%h %ad", "--date=short", "--", str(path)],
@@ -74,15 +68,22 @@ def _eval_command(pt: str, record: dict) -> str:
     return cmd
 
 
+def _dataset(pt: Path) -> str:
+    """The dataset a shipped model was trained on: its folder's name, or for the register tool's
+    model (``tool_<...>.pt`` at the top of metareg/pretrained) the shapes in users' poses."""
+    return "synthshapes40_posed" if pt.name.startswith("tool_") else pt.parent.name
+
+
 def model_card(pt: str | Path, dataset: str | None = None) -> str:
-    """The Markdown card of the shipped model ``pt`` (see the module docstring)."""
+    """The Markdown card of the shipped model ``pt`` (see the module docstring); ``dataset``
+    defaults to the one its place in metareg/pretrained says."""
     from .checkpoint import load_checkpoint
 
     pt = Path(pt)
     state = load_checkpoint(pt)
     config = config_from_dict(state["config"])
-    name, shown = pt.stem, _shown(pt)
-    dataset = dataset or pt.parent.name
+    name, shown = pt.stem, shown_path(pt)
+    dataset = dataset or _dataset(pt)
     kind = (
         f"ours (meta-learner on, v = {config.meta.latent_dim}, "
         f"theta_2 in {', '.join(config.meta.meta_layers)})"
@@ -97,7 +98,7 @@ def model_card(pt: str | Path, dataset: str | None = None) -> str:
         f"# `{name}`: {kind}",
         "",
         f"- weights: `{shown}` ({pt.stat().st_size / 2**20:.1f} MB); "
-        f"configuration `{_shown(pt.with_suffix('.yaml'))}` "
+        f"configuration `{shown_path(pt.with_suffix('.yaml'))}` "
         f"(preset `{config.preset}`, digest {config_digest(config)})",
         f"- data: {_DATA.get(dataset, dataset)}",
         f"- training: {state['step']} steps of batch {t.batch_size}, {t.num_points} points per cloud, "
@@ -114,13 +115,13 @@ def model_card(pt: str | Path, dataset: str | None = None) -> str:
     if train_rows:
         hours = float(train_rows[-1]["seconds"]) / 3600
         lines.append(
-            f"- training log `{_shown(pt.with_suffix('.train.csv'))}` ({len(train_rows)} rows, "
+            f"- training log `{shown_path(pt.with_suffix('.train.csv'))}` ({len(train_rows)} rows, "
             f"{hours:.2f} h as logged)"
         )
     if val_rows:
         last = val_rows[-1]
         lines.append(
-            f"- validation curve `{_shown(pt.with_suffix('.val.csv'))}`: "
+            f"- validation curve `{shown_path(pt.with_suffix('.val.csv'))}`: "
             f"EPE {float(last['epe']):.4f} at step "
             f"{last['step']} ({last.get('num_samples', '?')} held-out pairs)"
         )
@@ -144,7 +145,7 @@ def model_card(pt: str | Path, dataset: str | None = None) -> str:
         lines.append(
             "The weights predate the provenance record, so they do not name the commit their training "
             "started from"
-            + (f"; they were committed to the repository in {added}" if added else "")
+            + (f"; the file was last committed to the repository in {added}" if added else "")
             + ". Their configuration above is the one they were trained with."
         )
     evals = sorted(pt.parent.glob(f"{name}.eval_*.json"))
@@ -172,12 +173,11 @@ def write_cards(root: str | Path) -> list[Path]:
     out = []
     for pt in sorted(Path(root).rglob("*.pt")):
         card = pt.with_suffix(".md")
-        dataset = "synthshapes40_posed" if pt.name.startswith("tool_") else None
-        card.write_text(model_card(pt, dataset))
+        card.write_text(model_card(pt))
         out.append(card)
     return out
 
 
 if __name__ == "__main__":
     for card in write_cards(sys.argv[1] if len(sys.argv) > 1 else REPOSITORY / "metareg" / "pretrained"):
-        print(f"wrote {_shown(card)}")
+        print(f"wrote {shown_path(card)}")

@@ -25,7 +25,15 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["provenance", "provenance_line", "config_digest", "shown_command", "cpu_name", "git_state"]
+__all__ = [
+    "provenance",
+    "provenance_line",
+    "config_digest",
+    "shown_command",
+    "shown_path",
+    "cpu_name",
+    "git_state",
+]
 
 #: The repository holding the package (results name files inside it relative to it).
 REPOSITORY = Path(__file__).resolve().parents[2]
@@ -62,17 +70,26 @@ def git_state(root: str | os.PathLike = REPOSITORY) -> tuple[str | None, bool | 
     return commit, not dirty
 
 
+def shown_path(path: str | os.PathLike) -> str:
+    """``path`` as a results file records it: relative to the repository root where it lies
+    inside the repository (a shipped model, say), so that a committed table names no folder of
+    one machine; as given otherwise."""
+    try:
+        return str(Path(path).resolve().relative_to(REPOSITORY))
+    except ValueError:
+        return str(path)
+
+
 def _shown_arg(arg: str) -> str:
-    """An argument as a results file shows it: a path inside the repository relative to its root;
-    an absolute path elsewhere by its last part only (a folder of one machine means nothing to a
-    reader), e.g. '.../runs'."""
+    """An argument as a results file shows it: a path inside the repository relative to its root
+    (:func:`shown_path`); an absolute path elsewhere by its last part only (a folder of one machine
+    means nothing to a reader), e.g. '.../runs'."""
     if not arg.startswith(os.sep):
         return arg
-    path = Path(arg)
-    try:
-        return str(path.resolve().relative_to(REPOSITORY))
-    except ValueError:
-        return f".../{path.name}" if path.name else arg
+    shown = shown_path(arg)
+    if shown != arg or not Path(arg).name:
+        return shown
+    return f".../{Path(arg).name}"
 
 
 def shown_command(argv: list[str] | None = None) -> str:

@@ -183,7 +183,8 @@ class Trainer:
         self.step = 0
         # Where the run came from (metareg.engine.provenance): the first process's record, and one line
         # per process of a resumed run, so that a checkpoint names the commit and command that made it.
-        self.provenance = {"started": provenance(self.config) if not resume else None, "processes": []}
+        current = provenance(self.config)
+        self.provenance = {"started": current, "processes": []}
         # Training seconds before this process (a resumed run's earlier processes, up to the
         # checkpoint), so that the logged seconds count the whole run, not its last part.
         self._seconds_before, self._fit_started = 0.0, None
@@ -215,9 +216,8 @@ class Trainer:
             torch.set_rng_state(state["rng"]["torch"])
             if torch.cuda.is_available() and state["rng"].get("cuda"):
                 torch.cuda.set_rng_state_all(state["rng"]["cuda"])
-        p = self.provenance["started"] if state is None else provenance(self.config)
         self.provenance["processes"].append(
-            {k: p[k] for k in ("commit", "tree_clean", "time_utc", "command")} | {"step": self.step}
+            {k: current[k] for k in ("commit", "tree_clean", "time_utc", "command")} | {"step": self.step}
         )
         self.step_module: nn.Module = TrainingStep(self.model)
         if self.world > 1:

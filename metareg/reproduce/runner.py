@@ -20,24 +20,12 @@ from ..core.config import Config, LossConfig, config_from_dict
 from ..data.named import EMBEDDED_SIZES, splits
 from ..engine.checkpoint import load_checkpoint, model_from_checkpoint
 from ..engine.evaluate import evaluate, format_table, write_json
-from ..engine.provenance import config_digest, cpu_name, provenance, provenance_line
+from ..engine.provenance import config_digest, cpu_name, provenance, provenance_line, shown_path
 from .paper import PAPER
 from .presets import REPRO_PRESETS
 
 #: Where shipped weights live: metareg/pretrained/<preset's shipped>/<dataset>/<run>.pt.
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
-#: The folder holding the package; results name files under it relative to it.
-REPOSITORY = PRETRAINED.parents[1]
-
-
-def shown_path(path: Path) -> str:
-    """``path`` as a results file records it: relative to the repository root where it lies
-    inside the repository (a shipped model, say), so that a committed table names no folder of
-    one machine; as given otherwise."""
-    try:
-        return str(Path(path).resolve().relative_to(REPOSITORY))
-    except ValueError:
-        return str(path)
 
 
 def config_difference(a: Config, b: Config) -> str:
