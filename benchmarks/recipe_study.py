@@ -52,6 +52,10 @@ VARIANTS: dict[str, tuple[dict, str]] = {
 }
 
 
+#: the variants whose reading the long preset (and the defaults) adopted after this study
+ADOPTED = ("theta2_all",)
+
+
 def _merge(a: dict, b: dict) -> dict:
     out = dict(a)
     for k, v in b.items():
@@ -185,14 +189,18 @@ def report(root: Path, out: Path) -> None:
         "|---|---|---|---|---|---|---|",
     ]
     for name, s in summary.items():
-        what = variants.get(name, "the long preset's recipe" + (" (another seed)" if name in SEEDS else ""))
+        what = variants.get(
+            name, "the recipe before this study" + (" (another seed)" if name in SEEDS else "")
+        )
+        if name in ADOPTED:
+            what += " (adopted)"
         delta = f"{s['against_reference']:+.4f}" if "against_reference" in s else "-"
         lines.append(
             f"| {name} | {what} | {s['steps']} | {s['val_epe_last3']:.4f} | {s['val_epe_final']:.4f} "
             f"| {s['val_epe_best']:.4f} | {delta} |"
         )
     lines.append("")
-    lines.append(f"Seed spread of the long preset's recipe (seeds 0-2, last 3 checks): {spread:.4f}.")
+    lines.append(f"Seed spread of the recipe before this study (seeds 0-2, last 3 checks): {spread:.4f}.")
     lines += ["", provenance_line(prov) + " (the report; each run's own start is in its checkpoint)"]
     (out / "recipe.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -74,7 +74,9 @@ def test_load_config_names_the_file(tmp_path):
 def test_describe_reports_w_and_both_modes(capsys):
     assert main(["describe", "--preset", "paper", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["meta_weights"] == 1_055_008  # every set-conv, embedding and up-conv weight, no colour
+    # every MLP weight of the learner, no colour: 1,055,008 in the set convs, the flow embedding and
+    # the set up-convs, 164,224 in feature propagation and the head
+    assert s["meta_weights"] == 1_219_232
     assert s["modes"]["full"]["refused"] and not s["modes"]["factorized"]["refused"]
     assert s["modes"]["full"]["hypernetwork_params"] > 2048 * s["meta_weights"]
 

@@ -45,13 +45,20 @@ def test_paper_learner_matches_flownet3d_weight_counts():
     assert abs(sum(p.numel() for p in learner.parameters()) - 1.23e6) < 0.01e6
 
 
-def test_default_meta_layers_are_every_set_conv_embedding_and_upconv_layer():
+def test_default_meta_layers_are_every_layer_of_the_learner_as_in_the_paper():
+    """g1, g2 and all of g3 (set up-convs, feature propagation and the head) get a theta_2."""
     model = MetaRegistration(preset("cpu"))
     keys = list(model.hyper.layer_shapes)
-    assert all(k.split(".")[0] in {"sa1", "sa2", "sa3", "sa4", "fe", "su1", "su2", "su3"} for k in keys)
-    assert {k.split(".")[0] for k in keys} == {"sa1", "sa2", "sa3", "sa4", "fe", "su1", "su2", "su3"}
-    assert not any(k.startswith(("fp", "head")) for k in keys)
+    linears = [m.key for m in model.learner.modules() if isinstance(m, MetaLinear)]
+    assert keys == linears
+    groups = {"sa1", "sa2", "sa3", "sa4", "fe", "su1", "su2", "su3", "fp", "head"}
+    assert {k.split(".")[0] for k in keys} == groups
     assert model.hyper.num_weights == sum(o * i for o, i in model.hyper.layer_shapes.values())
+    # the narrower reading stays a knob: without feature propagation and the head
+    cfg = preset("cpu")
+    narrow = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, meta_layers=("sa*", "fe.*", "su*")))
+    narrow_keys = MetaRegistration(narrow).hyper.layer_shapes
+    assert {k.split(".")[0] for k in narrow_keys} == groups - {"fp", "head"}
 
 
 def test_forward_shapes_with_unequal_point_counts_and_colour():

@@ -20,10 +20,15 @@ def _flat(d, prefix=""):
             yield f"{prefix}{k}", v
 
 
-def test_the_reference_is_the_long_presets_seed0_ours_on_one_to_one_pairs():
-    base = config_from_dict(study.base_config())
-    assert base == Reproduction("long", progress=False).config(meta=True, seed=0)
-    assert base.train.pairing == "one_to_one" and base.meta.enabled
+def test_the_long_preset_is_the_reference_with_the_adopted_readings():
+    """The reference is the long preset's seed-0 ours on one-to-one pairs as it was before the
+    study; the preset today is that configuration with exactly the adopted variants' knobs."""
+    base = study.base_config()
+    for name in study.ADOPTED:
+        base = study._merge(base, study.VARIANTS[name][0])
+    preset = Reproduction("long", progress=False).config(meta=True, seed=0)
+    assert config_from_dict(base).validate() == preset
+    assert preset.train.pairing == "one_to_one" and preset.meta.enabled
 
 
 @pytest.mark.parametrize(

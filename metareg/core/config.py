@@ -106,8 +106,11 @@ class MetaConfig:
     mode: str = "factorized"
     rank: int = 64
     # Which learner layers get a theta_2: fnmatch patterns over layer keys (see `describe`).
-    # The paper: every set conv, the flow embedding and every set up-conv.
-    meta_layers: tuple[str, ...] = ("sa*", "fe.*", "su*")
+    # The paper: every layer. g1 and g2 (the set convs, the flow embedding) and g3, whose weights
+    # are theta_1^3 + theta_2^3, with its set up-convs, feature propagation and head (Sec. 3.2,
+    # 4.2). ("sa*", "fe.*", "su*") leaves the last two out: worse on validation by 0.039 EPE over
+    # the last three checks (results/study/README.md).
+    meta_layers: tuple[str, ...] = ("*",)
     full_max_params: int = 250_000_000  # 'full' refuses beyond this many f2 parameters (1 GB fp32)
     # True: before each batch norm of a meta-learned layer, divide every pair's activations by
     # their own RMS, so that no pair's theta_2 can make its activations dominate the batch's

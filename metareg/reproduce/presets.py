@@ -48,6 +48,8 @@ class ReproductionPreset:
 #: it frees buy twice the steps (LONG_SHAPE_STEPS) in the same hours. On the held-out training shapes
 #: the three seeds' validation EPE at the end went from 1.06-1.09 (F3D) and 0.92-1.10 (ours) after 3000
 #: steps with the term to 0.91-1.00 and 0.76-0.84 after 6000 without it (results/long/README.md).
+#: theta_2 reaches every layer, as in the paper (the default meta.meta_layers; the recipe study in
+#: results/study/README.md measured it against sa, fe and su only).
 LONG_SHAPES = {"learner": {"fe_nsample": 64}, "loss": {"cycle_weight": 0.0}}
 #: Their steps, lr x0.7 every sixth of them: 6000 took 0.78-1.20 h (F3D) and 0.91-1.36 h (ours), two
 #: side by side at one thread each on the AMD EPYC 2-core machine (2026-12-18).
@@ -75,6 +77,10 @@ LONG_SCENES = {
     # left it by the first validation, at step 375.
     "loss": {"theta_weight": 1.0, "cycle_weight": 0.0},
     "train": {"num_points": 2048},
+    # theta_2 in the set convs, the flow embedding and the set up-convs only, not the paper's every
+    # layer: the shipped scene models were trained so, and the scene study has yet to measure the
+    # paper's reading on scenes with the remedies for the penalty above.
+    "meta": {"meta_layers": ["sa*", "fe.*", "su*"]},
 }
 #: Their steps, lr x0.7 every sixth of them, on 1800 training scenes (the 2000-scene set, every 10th
 #: held out; the embedded 180 over-fitted by 3000 steps): 4500 took 2.14-2.18 h (F3D), 2.41-2.55 h

@@ -126,17 +126,20 @@ class Reproduction:
             batch_size=self.p.batch_size or base.train.batch_size,
             seed=seed,
         )
-        # pair_scale acts only where there is a theta_2; F3D keeps the default so that its
-        # configuration stays the one its shipped models were trained with.
+        # Fields that act only where there is a meta-learner stay at their defaults for F3D
+        # (pair_scale on theta_2, theta_weight penalising it, kl_weight on the task encoder), so
+        # that tuning them leaves F3D's configuration, and with it its trained runs, as they are.
+        # meta_layers is left as the preset has it: the shipped F3D models were trained with it.
         m = dataclasses.replace(
             base.meta,
             enabled=meta,
             latent_dim=latent_dim or base.meta.latent_dim,
             pair_scale=base.meta.pair_scale and meta,
         )
-        # likewise theta_weight: it penalises theta_2, which only the meta-learner has
         loss = dataclasses.replace(
-            base.loss, theta_weight=base.loss.theta_weight if meta else LossConfig().theta_weight
+            base.loss,
+            theta_weight=base.loss.theta_weight if meta else LossConfig().theta_weight,
+            kl_weight=base.loss.kl_weight if meta else LossConfig().kl_weight,
         )
         learner = dataclasses.replace(base.learner, architecture=architecture)
         return dataclasses.replace(base, train=train, meta=m, learner=learner, loss=loss).validate()
