@@ -2,15 +2,17 @@
 
 ``TaskEncoder`` (f1) is a VAE that summarises each cloud of a pair as a latent task code;
 ``HyperNetwork`` (f2) maps the pair's codes [L_S, L_G] to theta_2, the per-pair deltas added to
-the learner's set-convolution weights; ``MetaRegistration`` wires both to the learner.
+the learner's weights theta_1 in the layers ``meta.meta_layers`` selects (by default every layer,
+as in the paper); ``MetaRegistration`` wires both to the learner.
 
 Parameter arithmetic of f2 that the paper leaves out: its last FC maps the 2048-wide hidden layer
-to all w meta-learned weights. With every set-conv, flow-embedding and up-conv layer of the paper's
-learner meta-learned, w ~ 1.05 M, so that one FC has ~2.2 billion parameters (8.6 GB in float32,
-~34 GB with gradients and Adam's two moments). ``mode='full'`` builds it literally and refuses
-beyond ``meta.full_max_params``. ``mode='factorized'`` (the default) constrains the same FC to
-rank r: theta_2 = B (A h) + b with A (r x H) and B (w x r). Any factorized f2 is a full f2 with
-last weight B A, so the model class is the literal one restricted to a rank-r last layer.
+to all w meta-learned weights. With every layer of the paper's learner meta-learned, w = 1,219,232,
+so that one FC has ~2.5 billion parameters (9.3 GiB in float32, ~37 GiB with gradients and Adam's
+two moments; ``python -m metareg describe --preset paper`` prints the counts). ``mode='full'``
+builds it literally and refuses beyond ``meta.full_max_params``. ``mode='factorized'`` (the
+default) constrains the same FC to rank r: theta_2 = B (A h) + b with A (r x H) and B (w x r). Any
+factorized f2 is a full f2 with last weight B A, so the model class is the literal one restricted
+to a rank-r last layer.
 """
 
 from __future__ import annotations
