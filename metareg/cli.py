@@ -145,7 +145,7 @@ def _reproduce(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m metareg",
-        description="3D Meta-Registration: a FlowNet3D learner whose set-convolution weights are "
+        description="3D Meta-Registration: a FlowNet3D learner whose weights are "
         "meta-learned per source/target pair.",
     )
     sub = parser.add_subparsers(dest="command", metavar="command")
