@@ -40,7 +40,8 @@ Studies on pairs of the *training* categories (never the test pairs), for choosi
 settings: ``--margin-study`` (the tie margin and the number of polish starts) and
 ``--iterations-study`` (at most how many network applications, their tolerance, and the ICP
 tolerances of the polish); ``--start-study`` (how far the kept start is from the best start an
-oracle would pick).
+oracle would pick); ``--judge-study`` (other judges of the polished starts than the
+truncated-quadratic cost: a symmetric cost, free-space terms).
 """
 
 from __future__ import annotations
@@ -551,6 +552,117 @@ def truth_study(pairs: int, checkpoint: Path, conditions) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _judge_scores(src_n, tgt_n, threshold_n, R, t, band: float = 4.0) -> dict:
+    """What the judges of :func:`judge_study` read from one pose (R, t) of the source (N, 3) on
+    the target (M, 3), both in register's model frame: the truncated-quadratic costs both ways
+    ('st', 'ts', means over the points), and the points of either cloud that *hover* over the
+    other's surface: no partner within ``threshold_n``, but within ``band`` times it, their offset
+    from the nearest point of the other cloud within 45 degrees of that point's normal
+    ('hover': their count; 'unmatched': the points without a partner; 'points': N + M).
+
+    Where two views are aligned, a point without a partner lies beyond the other view's edge
+    (its offset from the nearest point runs along the surface); where a wrong pose fits part of
+    the clouds, the unmatched parts hover over the other cloud's surface."""
+    from metareg.refine import estimate_normals
+
+    moved = src_n @ R.T + t
+    out = {"hover": 0, "unmatched": 0, "points": len(src_n) + len(tgt_n)}
+    for name, a, b in (("st", moved, tgt_n), ("ts", tgt_n, moved)):
+        tree = cKDTree(b)
+        d, j = tree.query(a, k=1)
+        normals = estimate_normals(b, tree=tree)
+        along = np.abs(np.einsum("ni,ni->n", a - b[j], normals[j]))
+        out[name] = float(np.mean(np.minimum(d / threshold_n, 1.0) ** 2))
+        out["hover"] += int(np.sum((d > threshold_n) & (d < band * threshold_n) & (along > np.sqrt(0.5) * d)))
+        out["unmatched"] += int(np.sum(d > threshold_n))
+    return out
+
+
+#: The judges of register's polished starts that judge_study compares, each a score (lower is
+#: better) of _judge_scores' readings, and the tie margin it is used with (register's rule: of the
+#: scores within the margin of the lowest, the pose nearest to the identity).
+JUDGES = {
+    "truncated quadratic, source to target (register)": (None, None),
+    "the same, no tie margin": (None, 0.0),
+    "symmetric truncated quadratic": (lambda s: (s["st"] + s["ts"]) / 2, None),
+    "free space: + 2 x hovering share of all points": (
+        lambda s: s["st"] + 2 * s["hover"] / s["points"],
+        None,
+    ),
+    "free space: x (1 + hovering share of the unmatched)": (
+        lambda s: s["st"] * (1 + s["hover"] / max(s["unmatched"], 1)),
+        None,
+    ),
+}
+
+
+def _judged_choice(original, score, margin, clouds):
+    """register's ``_choose`` with the starts scored by ``score`` of :func:`_judge_scores` on
+    ``clouds`` = (source, target, threshold) in the model frame (None: by their robust cost) and
+    the tie margin ``margin`` (None: register's)."""
+    import metareg.register as module
+
+    margin = module.TIE_MARGIN if margin is None else margin
+
+    def choose(cands, reference, _margin=None):
+        if score is None:
+            return original(cands, reference, margin)
+        scored = [c | {"robust_cost": score(_judge_scores(*clouds, c["R"], c["t"]))} for c in cands]
+        pick = original(scored, reference, margin)
+        return cands[next(k for k, c in enumerate(scored) if c is pick)]
+
+    return choose
+
+
+def judge_study(pairs: int, checkpoint: Path, conditions, judges=None) -> str:
+    """Other judges of register's polished starts, on pairs of the *training* categories: the
+    default ``register`` with its choice (``metareg.register._choose``) replaced by each of
+    :data:`JUDGES` (the same starts, the same tie rule and margin unless the judge names one,
+    the same final polish of the kept start). Each judge scores the starts on at most 1000
+    seeded points of each cloud (all of a partial view's). Shares under 2 degrees and under 2
+    degrees or as good as the truth. No model is used (``checkpoint`` is ignored)."""
+    import metareg.register as module
+
+    judges = judges or JUDGES
+    original = module._choose
+    lines = [
+        "| condition | judge | < 2 deg | < 2 deg or as good as the truth "
+        "| pairs changed from register's choice |",
+        "|---|---|---|---|---|",
+    ]
+    try:
+        for cond in conditions:
+            rows = {j: ([], [], []) for j in judges}
+            for i in range(pairs):
+                src, tgt, R, t = make_pair(i, cond, split="train")
+                cost = _robust_cost(src, tgt)
+                true_cost = cost(R, t)
+                center, scale = module.normalisation(src)
+                g = np.random.default_rng([5, i])
+                src_n = ((src - center) * scale)[g.permutation(len(src))[:1000]]
+                tgt_n = ((tgt - center) * scale)[g.permutation(len(tgt))[:1000]]
+                threshold_n = module.FRAME_RADIUS * module.INLIER_SHARE
+                kept = None
+                for name, (score, margin) in judges.items():
+                    module._choose = _judged_choice(original, score, margin, (src_n, tgt_n, threshold_n))
+                    r = _quiet_register(src, tgt, None)
+                    module._choose = original
+                    e = rotation_angle_deg(r.R.T @ R)
+                    kept = r.start if kept is None else kept
+                    rows[name][0].append(e < 2)
+                    rows[name][1].append(e < 2 or cost(r.R, r.t) <= AS_GOOD * true_cost)
+                    rows[name][2].append(r.start != kept)
+            for name, (under, right, changed) in rows.items():
+                lines.append(
+                    f"| {LABEL[cond]} | {name} | {100 * np.mean(under):.0f} % | {100 * np.mean(right):.0f} % "
+                    f"| {int(np.sum(changed))} |"
+                )
+            print("\n".join(lines[-len(judges) :]), flush=True)
+    finally:
+        module._choose = original
+    return "\n".join(lines) + "\n"
+
+
 def overlap_study(pairs: int, checkpoint: Path, conditions, turns=(0.0, 5.0, 15.0, 40.0)) -> str:
     """How far inliers lie from the target's surface in the true pose and in wrong ones, on
     one-sided views of pairs of the *training* categories: each cloud keeps the half in front of
@@ -624,7 +736,9 @@ def _outliers(x, g, fraction=148 / 2048):
 
 
 def _open3d_pipeline(o3d):
-    """Open3D's global registration (FPFH + RANSAC) then point-to-plane ICP, sizes from the cloud."""
+    """Open3D's global registration (FPFH + RANSAC) then point-to-plane ICP, sizes from the cloud:
+    its tutorial's settings with the cube 5 % of the source's radius, the ICP within the RANSAC's
+    inlier distance (1.5 cubes) instead of the tutorial's 0.4 cubes (meant for dense scans)."""
 
     def run(src, tgt):
         radius = np.linalg.norm(src - src.mean(0), axis=1).max()
@@ -656,9 +770,13 @@ def _open3d_pipeline(o3d):
             reg.RANSACConvergenceCriteria(100000, 0.999),
         )
         pt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
-        fine = reg.registration_icp(
-            ps, pt, 0.4 * voxel, ransac.transformation, reg.TransformationEstimationPointToPlane()
-        )
+        # The tutorial refines within 0.4 cubes on its dense scans; on these clouds that is below the
+        # spacing of two independent samplings (median nearest distance in the true pose 0.23 on
+        # 2048 points, 0.35-0.57 on the partial views, against 0.4 x 0.34-0.50), so ICP could not
+        # move a RANSAC pose a few degrees off; the RANSAC's own inlier distance can (see
+        # results/register/README.md, "Open3D's numbers").
+        point_to_plane = reg.TransformationEstimationPointToPlane()
+        fine = reg.registration_icp(ps, pt, dist, ransac.transformation, point_to_plane)
         T = np.asarray(fine.transformation)
         return T[:3, :3], T[:3, 3]
 
@@ -913,6 +1031,12 @@ def main() -> None:
         "polished, on pairs of the training categories (truth_study)",
     )
     p.add_argument(
+        "--judge-study",
+        action="store_true",
+        help="instead: register with other judges of its polished starts (a symmetric cost, free-space "
+        "terms, no tie margin), on pairs of the training categories (judge_study)",
+    )
+    p.add_argument(
         "--summarise",
         nargs="+",
         type=Path,
@@ -956,6 +1080,7 @@ def main() -> None:
         ("network_study", network_study),
         ("overlap_study", overlap_study),
         ("truth_study", truth_study),
+        ("judge_study", judge_study),
     )
     for name, study in studies:
         if getattr(a, name):
