@@ -53,7 +53,7 @@ VARIANTS: dict[str, tuple[dict, str]] = {
 
 
 #: the variants whose reading the long preset (and the defaults) adopted after this study
-ADOPTED = ("theta2_all",)
+ADOPTED = ("theta2_all", "kl_0.3")
 
 
 def _merge(a: dict, b: dict) -> dict:

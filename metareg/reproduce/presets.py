@@ -48,9 +48,10 @@ class ReproductionPreset:
 #: it frees buy twice the steps (LONG_SHAPE_STEPS) in the same hours. On the held-out training shapes
 #: the three seeds' validation EPE at the end went from 1.06-1.09 (F3D) and 0.92-1.10 (ours) after 3000
 #: steps with the term to 0.91-1.00 and 0.76-0.84 after 6000 without it (results/long/README.md).
-#: theta_2 reaches every layer, as in the paper (the default meta.meta_layers; the recipe study in
-#: results/study/README.md measured it against sa, fe and su only).
-LONG_SHAPES = {"learner": {"fe_nsample": 64}, "loss": {"cycle_weight": 0.0}}
+#: Two of the paper's readings, adopted after the recipe study (results/study/README.md) measured
+#: each against the recipe before it: theta_2 reaches every layer (the default meta.meta_layers,
+#: not sa, fe and su only), and the KL term is weighted by the paper's lambda, 0.3 (not 1e-3).
+LONG_SHAPES = {"learner": {"fe_nsample": 64}, "loss": {"cycle_weight": 0.0, "kl_weight": 0.3}}
 #: Their steps, lr x0.7 every sixth of them: 6000 took 0.78-1.20 h (F3D) and 0.91-1.36 h (ours), two
 #: side by side at one thread each on the AMD EPYC 2-core machine (2026-12-18).
 LONG_SHAPE_STEPS = 6000
