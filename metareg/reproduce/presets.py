@@ -126,7 +126,17 @@ REPRO_PRESETS = {
         lidar_extra=("kittilike_sweeps",),
     ),
     "paper": ReproductionPreset(
-        "paper", 100_000, 20_000, "modelnet40", "flyingthings3d", "kitti", 16384, nsfp_iterations=1000
+        "paper",
+        100_000,
+        20_000,
+        "modelnet40",
+        "flyingthings3d",
+        "kitti",
+        16384,
+        nsfp_iterations=1000,
+        # the paper's lambda in front of the KL term too (for F3D it does not act)
+        shape_config={"loss": {"kl_weight": 0.3}},
+        scene_config={"loss": {"kl_weight": 0.3}},
     ),
     "tiny": ReproductionPreset(
         "tiny",
