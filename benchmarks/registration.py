@@ -614,13 +614,15 @@ def _judged_choice(original, score, margin, clouds):
     return choose
 
 
-def judge_study(pairs: int, checkpoint: Path, conditions, judges=None) -> str:
+def judge_study(pairs: int, checkpoint: Path, conditions, judges=None, first: int = 0) -> str:
     """Other judges of register's polished starts, on pairs of the *training* categories: the
     default ``register`` with its choice (``metareg.register._choose``) replaced by each of
     :data:`JUDGES` (the same starts, the same tie rule and margin unless the judge names one,
     the same final polish of the kept start). Each judge scores the starts on at most 1000
     seeded points of each cloud (all of a partial view's). Shares under 2 degrees and under 2
-    degrees or as good as the truth. No model is used (``checkpoint`` is ignored)."""
+    degrees or as good as the truth. No model is used (``checkpoint`` is ignored). ``first``: the
+    index of the first pair (pairs first, ..., first + pairs - 1; later ones than a study chose a
+    setting on are fresh pairs to check it on)."""
     import metareg.register as module
 
     judges = judges or JUDGES
@@ -633,7 +635,7 @@ def judge_study(pairs: int, checkpoint: Path, conditions, judges=None) -> str:
     try:
         for cond in conditions:
             rows = {j: ([], [], []) for j in judges}
-            for i in range(pairs):
+            for i in range(first, first + pairs):
                 src, tgt, R, t = make_pair(i, cond, split="train")
                 cost = _robust_cost(src, tgt)
                 true_cost = cost(R, t)
@@ -735,19 +737,29 @@ def _outliers(x, g, fraction=148 / 2048):
     return g.permutation(np.vstack([x, extra]))
 
 
-def _open3d_pipeline(o3d):
+def _open3d_pipeline(o3d, icp_cubes: float = 1.5, diagonal: bool = False, oriented: bool = False):
     """Open3D's global registration (FPFH + RANSAC) then point-to-plane ICP, sizes from the cloud:
     its tutorial's settings with the cube 5 % of the source's radius, the ICP within the RANSAC's
-    inlier distance (1.5 cubes) instead of the tutorial's 0.4 cubes (meant for dense scans)."""
+    inlier distance (``icp_cubes`` = 1.5 cubes) instead of the tutorial's 0.4 cubes (meant for
+    dense scans). For :func:`open3d_study`: ``diagonal``, the cube 2.5 % of the source's
+    bounding-box diagonal instead; ``oriented``, every normal turned away from its cloud's
+    centroid before the features (Open3D leaves their signs arbitrary). ``run.last_ransac`` keeps
+    the RANSAC's motion (4, 4) of the last pair, before the ICP."""
 
     def run(src, tgt):
-        radius = np.linalg.norm(src - src.mean(0), axis=1).max()
-        voxel = 0.05 * radius  # the tutorial's 5 cm on objects of about a metre
+        if diagonal:
+            voxel = 0.025 * np.linalg.norm(src.max(0) - src.min(0))
+        else:
+            voxel = 0.05 * np.linalg.norm(src - src.mean(0), axis=1).max()  # the tutorial's 5 cm on a metre
 
         def prepare(x):
             pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(x))
             down = pcd.voxel_down_sample(voxel)
             down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+            if oriented:
+                p, n = np.asarray(down.points), np.asarray(down.normals)
+                n *= np.where(np.einsum("ni,ni->n", p - p.mean(0), n) < 0, -1.0, 1.0)[:, None]
+                down.normals = o3d.utility.Vector3dVector(n)
             fpfh = o3d.pipelines.registration.compute_fpfh_feature(
                 down, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
             )
@@ -776,11 +788,58 @@ def _open3d_pipeline(o3d):
         # move a RANSAC pose a few degrees off; the RANSAC's own inlier distance can (see
         # results/register/README.md, "Open3D's numbers").
         point_to_plane = reg.TransformationEstimationPointToPlane()
-        fine = reg.registration_icp(ps, pt, dist, ransac.transformation, point_to_plane)
+        fine = reg.registration_icp(ps, pt, icp_cubes * voxel, ransac.transformation, point_to_plane)
+        run.last_ransac = np.asarray(ransac.transformation)
         T = np.asarray(fine.transformation)
         return T[:3, :3], T[:3, 3]
 
     return run
+
+
+#: Open3D's pipeline as open3d_study runs it: name -> _open3d_pipeline's keywords.
+OPEN3D_VARIANTS = {
+    "ICP within 0.4 cubes (the tutorial's; this benchmark before 0f5b183)": {"icp_cubes": 0.4},
+    "ICP within 1.5 cubes (the RANSAC's distance; this benchmark)": {},
+    "cube 2.5 % of the diagonal, ICP within 0.4 cubes": {"diagonal": True, "icp_cubes": 0.4},
+    "cube 2.5 % of the diagonal, ICP within 1.5 cubes": {"diagonal": True},
+    "ICP within 1.5 cubes, normals turned away from the centroid": {"oriented": True},
+}
+
+
+def open3d_study(pairs: int, conditions, split: str = "test") -> str:
+    """Which of Open3D's settings its shares on these pairs depend on: each of
+    :data:`OPEN3D_VARIANTS` on the same pairs, each pair's random stream its index (run 1 of the
+    benchmark). Shares of the RANSAC's motion alone and after the ICP under 2, 5 and 10 degrees;
+    and the median over the pairs of the median distance from each moved source point to its
+    nearest target point in the true pose (the clouds' spacing, which the ICP's distance must
+    exceed), beside the median cube."""
+    import open3d as o3d
+
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+    lines = [
+        "| condition | Open3D | RANSAC: < 2 / < 10 deg | after ICP: < 2 / < 5 deg |",
+        "|---|---|---|---|",
+    ]
+    for cond in conditions:
+        made = [make_pair(i, cond, split=split) for i in range(pairs)]
+        spacing = np.median([np.median(cKDTree(tgt).query(src @ R.T + t)[0]) for src, tgt, R, t in made])
+        cube = np.median([0.05 * np.linalg.norm(s - s.mean(0), axis=1).max() for s, *_ in made])
+        for name, kwargs in OPEN3D_VARIANTS.items():
+            run = _open3d_pipeline(o3d, **kwargs)
+            coarse, fine = [], []
+            for i, (src, tgt, R, _) in enumerate(made):
+                o3d.utility.random.seed(i)
+                R_hat, _ = run(src, tgt)
+                coarse.append(rotation_angle_deg(run.last_ransac[:3, :3].T @ R))
+                fine.append(rotation_angle_deg(R_hat.T @ R))
+            c, f = np.array(coarse), np.array(fine)
+            lines.append(
+                f"| {LABEL[cond]} | {name} | {100 * (c < 2).mean():.0f} / {100 * (c < 10).mean():.0f} % "
+                f"| {100 * (f < 2).mean():.0f} / {100 * (f < 5).mean():.0f} % |"
+            )
+            print(lines[-1], flush=True)
+        lines.append(f"| {LABEL[cond]} | spacing in the true pose {spacing:.2f}, cube {cube:.2f} | | |")
+    return "\n".join(lines) + "\n"
 
 
 class ZeroFlow(torch.nn.Module):
@@ -1031,10 +1090,22 @@ def main() -> None:
         "polished, on pairs of the training categories (truth_study)",
     )
     p.add_argument(
+        "--open3d-study",
+        action="store_true",
+        help="instead: Open3D's pipeline with the settings its shares depend on (the ICP's distance, "
+        "the cube, the normals' signs), on the pairs of --split (open3d_study)",
+    )
+    p.add_argument(
         "--judge-study",
         action="store_true",
         help="instead: register with other judges of its polished starts (a symmetric cost, free-space "
         "terms, no tie margin), on pairs of the training categories (judge_study)",
+    )
+    p.add_argument(
+        "--first",
+        type=int,
+        default=0,
+        help="with --judge-study: the index of the first pair (default 0)",
     )
     p.add_argument(
         "--summarise",
@@ -1084,20 +1155,38 @@ def main() -> None:
     )
     for name, study in studies:
         if getattr(a, name):
-            text = study(a.pairs, a.checkpoint, a.conditions)
+            extra = {"first": a.first} if name == "judge_study" and a.first else {}
+            text = study(a.pairs, a.checkpoint, a.conditions, **extra)
             if a.out:
                 a.out.mkdir(parents=True, exist_ok=True)
                 command = (
                     f"python benchmarks/registration.py --{name.replace('_', '-')} --pairs {a.pairs} "
                     f"--conditions {' '.join(a.conditions)}"
                     + (f" --threads {a.threads}" if a.threads else "")
+                    + (f" --first {a.first}" if extra else "")
                     + f" --out {a.out}"
                 )
-                (a.out / f"{name}.md").write_text(
+                stem = name + (f"_from_{a.first}" if extra else "")
+                (a.out / f"{stem}.md").write_text(
                     f"{provenance(command)} (training categories 0-19; seconds are relative when other "
                     f"work runs)\n\n" + text
                 )
             return
+    if a.open3d_study:
+        text = open3d_study(a.pairs, a.conditions, a.split)
+        if a.out:
+            a.out.mkdir(parents=True, exist_ok=True)
+            command = (
+                f"python benchmarks/registration.py --open3d-study --pairs {a.pairs} --conditions "
+                f"{' '.join(a.conditions)} --split {a.split}"
+                + (f" --threads {a.threads}" if a.threads else "")
+                + f" --out {a.out}"
+            )
+            version = __import__("open3d").__version__
+            (a.out / f"open3d_study_{a.split}.md").write_text(
+                f"{provenance(command)} (Open3D {version}; {a.split} pairs)\n\n" + text
+            )
+        return
     if a.real:
         real = real_benchmark(a.real, a.checkpoint, any_rotation=a.any_rotation)
         print(format_real(real))
