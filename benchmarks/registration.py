@@ -1016,6 +1016,18 @@ def provenance(command: str) -> str:
     return provenance_line(record) + f" ({record['threads']} thread(s))"
 
 
+def _study_command(a, flag: str, middle: str = "", tail: str = "") -> str:
+    """The command line a study's file records: its flag, the pairs and conditions, ``middle``, the
+    threads, ``tail`` and the output folder."""
+    return (
+        f"python benchmarks/registration.py --{flag} --pairs {a.pairs} --conditions "
+        f"{' '.join(a.conditions)}{middle}"
+        + (f" --threads {a.threads}" if a.threads else "")
+        + tail
+        + f" --out {a.out}"
+    )
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pairs", type=int, default=100, help="pairs per condition (default 100)")
@@ -1159,12 +1171,8 @@ def main() -> None:
             text = study(a.pairs, a.checkpoint, a.conditions, **extra)
             if a.out:
                 a.out.mkdir(parents=True, exist_ok=True)
-                command = (
-                    f"python benchmarks/registration.py --{name.replace('_', '-')} --pairs {a.pairs} "
-                    f"--conditions {' '.join(a.conditions)}"
-                    + (f" --threads {a.threads}" if a.threads else "")
-                    + (f" --first {a.first}" if extra else "")
-                    + f" --out {a.out}"
+                command = _study_command(
+                    a, name.replace("_", "-"), tail=f" --first {a.first}" if extra else ""
                 )
                 stem = name + (f"_from_{a.first}" if extra else "")
                 (a.out / f"{stem}.md").write_text(
@@ -1176,12 +1184,7 @@ def main() -> None:
         text = open3d_study(a.pairs, a.conditions, a.split)
         if a.out:
             a.out.mkdir(parents=True, exist_ok=True)
-            command = (
-                f"python benchmarks/registration.py --open3d-study --pairs {a.pairs} --conditions "
-                f"{' '.join(a.conditions)} --split {a.split}"
-                + (f" --threads {a.threads}" if a.threads else "")
-                + f" --out {a.out}"
-            )
+            command = _study_command(a, "open3d-study", middle=f" --split {a.split}")
             version = __import__("open3d").__version__
             (a.out / f"open3d_study_{a.split}.md").write_text(
                 f"{provenance(command)} (Open3D {version}; {a.split} pairs)\n\n" + text
