@@ -1,23 +1,41 @@
-"""The recipe study: the paper's readings of the meta-learned model, measured on validation pairs.
+"""Recipe studies: readings of the paper and remedies for ours, measured on validation pairs.
 
-Each variant is the `long` preset's seed-0 model of ours (SynthShapes40, one-to-one pairs, 6000
-steps, ``Reproduction("long").config(meta=True)``) with one reading of the paper changed:
+``--study shapes`` (the default): each variant is the `long` preset's seed-0 model of ours as it
+was before this study (SynthShapes40, one-to-one pairs, 6000 steps) with one reading of the paper
+changed:
 
     theta2_all   theta_2 over every learner layer (g3 with feature propagation and the head)
     alignment    the unsupervised alignment loss Chamfer(S + v, G) at weight 1
     kl_0.3       the VAE's KL term weighted by 0.3 (the paper's lambda) instead of 1e-3
 
-The reference, ``reference``, is that configuration itself: the run ``meta_v128_one_to_one`` of
+Its reference, ``reference``, is that configuration itself: the run ``meta_v128_one_to_one`` of
 ``results/long/runs/synthshapes40`` (its logs are committed there, so it is not retrained here), and
-its seeds 1 and 2 give the seed-to-seed spread. Every run validates on the same 200 held-out pairs of
-the *training* categories every 500 steps, as ``reproduce`` does; the test split is never read.
+its seeds 1 and 2 give the seed-to-seed spread.
+
+``--study scenes``: each variant is the `long` preset's shipped scene model of ours (FlyingShapes3D,
+4500 steps; theta_2 in the set convs, flow embedding and set up-convs, held small by the penalty
+``loss.theta_weight`` 1, which the paper does not have) with the penalty replaced by a remedy that
+keeps one pair's theta_2 from taking over the batch norms, or with the shape study's adopted recipe:
+
+    pair_scale   no penalty; each pair's activations divided by their RMS before every batch norm
+    group_norm   no penalty; group norms (each pair's own statistics) in the meta-learned layers
+    warmup       no penalty; theta_2 off for 750 steps, then scaled up linearly until step 1500
+    shape_recipe the penalty kept; theta_2 over every layer and KL 0.3, as the shapes adopted
+
+Its reference is the shipped ``meta_v128`` of ``metareg/pretrained/long/flyingshapes3d`` and the
+bar to clear is the shipped F3D beside it (their logs are shipped, so neither is retrained here).
+
+Every run validates on the held-out pairs of the *training* data as ``reproduce`` does (the shapes
+every 500 steps, the scenes every 375); the test split is never read.
 
     python benchmarks/recipe_study.py run --root runs/recipe --data-root data [names...]
     python benchmarks/recipe_study.py report --root runs/recipe --out results/study/recipe
+    python benchmarks/recipe_study.py run --study scenes --root runs/scene_study --data-root data
+    python benchmarks/recipe_study.py report --study scenes --root runs/scene_study --out results/study/scenes
 
 ``run`` trains the named variants (default: all), two at a time with one thread each, resuming a
 run whose checkpoint exists. ``report`` copies each run's logs to ``<out>/runs/<name>/``, draws the
-validation curves and writes ``recipe.json`` and ``recipe.md``.
+validation curves and writes ``<study>.json`` and ``<study>.md`` (``recipe.*`` for the shapes).
 """
 
 from __future__ import annotations
@@ -28,32 +46,100 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
 
 REPOSITORY = Path(__file__).resolve().parents[1]
-REFERENCE = REPOSITORY / "results" / "long" / "runs" / "synthshapes40"
-#: the reference run and its other seeds, as `reproduce table2 --preset long` trained them
-TRAINED = {"reference": "meta_v128_one_to_one"}
-SEEDS = {"reference_seed1": "meta_v128_seed1_one_to_one", "reference_seed2": "meta_v128_seed2_one_to_one"}
 
-# name -> (overrides of the long preset's seed-0 configuration of ours, what it reads)
-VARIANTS: dict[str, tuple[dict, str]] = {
-    "theta2_all": (
-        {"meta": {"meta_layers": ["*"]}},
-        "theta_2 over every layer: g1, g2 and all of g3 (feature propagation and head included)",
+
+@dataclass(frozen=True)
+class Study:
+    """One study: its reference run's logs, the runs beside it, and the variants of that run."""
+
+    dataset: str
+    reference: Path  # the reference run's folder (config.yaml, val.csv) or shipped path stem
+    #: runs shown beside the reference: name -> val.csv (the reference's other seeds, a baseline)
+    beside: dict[str, Path]
+    #: which of ``beside`` are the reference's other seeds (their spread is the study's yardstick)
+    seeds: tuple[str, ...]
+    #: name -> (overrides of the reference configuration, what it reads)
+    variants: dict[str, tuple[dict, str]]
+    #: the variants whose reading the long preset (and the defaults) adopted after this study
+    adopted: tuple[str, ...]
+    reference_what: str  # what the reference is, in the report's table
+    title: str
+    file: str  # <file>.json / .md / _curves.png
+
+    def reference_files(self) -> tuple[Path, Path]:
+        """The reference's (config, val.csv)."""
+        if self.reference.is_dir():
+            return self.reference / "config.yaml", self.reference / "val.csv"
+        return self.reference.with_suffix(".yaml"), self.reference.with_suffix(".val.csv")
+
+
+SHAPES_RUNS = REPOSITORY / "results" / "long" / "runs" / "synthshapes40"
+SCENES_SHIPPED = REPOSITORY / "metareg" / "pretrained" / "long" / "flyingshapes3d"
+#: theta_2's remedies replace the penalty; the scene reference keeps it at 1
+_NO_PENALTY = {"loss": {"theta_weight": 0.0}}
+
+STUDIES: dict[str, Study] = {
+    "shapes": Study(
+        dataset="synthshapes40",
+        reference=SHAPES_RUNS / "meta_v128_one_to_one",
+        beside={
+            "reference_seed1": SHAPES_RUNS / "meta_v128_seed1_one_to_one" / "val.csv",
+            "reference_seed2": SHAPES_RUNS / "meta_v128_seed2_one_to_one" / "val.csv",
+        },
+        seeds=("reference_seed1", "reference_seed2"),
+        variants={
+            "theta2_all": (
+                {"meta": {"meta_layers": ["*"]}},
+                "theta_2 over every layer: g1, g2 and all of g3 (feature propagation and head included)",
+            ),
+            "alignment": (
+                {"loss": {"chamfer_weight": 1.0}},
+                "the unsupervised alignment loss Chamfer(S + v, G) on, weight 1 (as the reconstruction's)",
+            ),
+            "kl_0.3": ({"loss": {"kl_weight": 0.3}}, "KL weight 0.3 (the paper's lambda) instead of 1e-3"),
+        },
+        adopted=("theta2_all", "kl_0.3"),
+        reference_what="the recipe before this study",
+        title="Readings of the paper, long preset's ours, seed 0, one-to-one pairs",
+        file="recipe",
     ),
-    "alignment": (
-        {"loss": {"chamfer_weight": 1.0}},
-        "the unsupervised alignment loss Chamfer(S + v, G) on, weight 1 (as the reconstruction's)",
+    "scenes": Study(
+        dataset="flyingshapes3d",
+        reference=SCENES_SHIPPED / "meta_v128",
+        beside={"f3d": SCENES_SHIPPED / "f3d.val.csv"},
+        seeds=(),
+        variants={
+            "pair_scale": (
+                {**_NO_PENALTY, "meta": {"pair_scale": True}},
+                "no theta_2 penalty; each pair's activations divided by their RMS before every batch norm",
+            ),
+            "group_norm": (
+                {**_NO_PENALTY, "meta": {"norm": "group"}},
+                "no theta_2 penalty; group norms, each pair's own statistics, in the meta-learned layers",
+            ),
+            # F3D's validation EPE fell from the zero flow's to 0.47 in its first 750 steps: theta_2
+            # joins a learner that has started, at full size by a third of the run.
+            "warmup": (
+                {**_NO_PENALTY, "meta": {"theta2_warmup": 750}},
+                "no theta_2 penalty; theta_2 off for 750 steps, then scaled up linearly until step 1500",
+            ),
+            "shape_recipe": (
+                {"meta": {"meta_layers": ["*"]}, "loss": {"kl_weight": 0.3}},
+                "the penalty kept; theta_2 over every layer and KL 0.3, the recipe the shapes adopted",
+            ),
+        },
+        adopted=(),
+        reference_what="the shipped scene model of ours (theta_2 penalty 1)",
+        title="Remedies for theta_2 on scenes, long preset's ours, seed 0",
+        file="scenes",
     ),
-    "kl_0.3": ({"loss": {"kl_weight": 0.3}}, "KL weight 0.3 (the paper's lambda) instead of 1e-3"),
 }
-
-
-#: the variants whose reading the long preset (and the defaults) adopted after this study
-ADOPTED = ("theta2_all", "kl_0.3")
 
 
 def _merge(a: dict, b: dict) -> dict:
@@ -63,27 +149,27 @@ def _merge(a: dict, b: dict) -> dict:
     return out
 
 
-def base_config() -> dict:
-    """The reference run's configuration: the long preset's seed-0 ours as ``reproduce`` built it
-    for that run (read from its committed config.yaml, so that a later change of the preset, such
-    as adopting a reading measured here, cannot change a variant's configuration under a run
-    that resumes)."""
+def base_config(study: str = "shapes") -> dict:
+    """The reference run's configuration, read from its committed YAML (so that a later change of
+    the preset, such as adopting a reading measured here, cannot change a variant's configuration
+    under a run that resumes)."""
     from metareg.core.config import load_config
 
-    return load_config(REFERENCE / TRAINED["reference"] / "config.yaml").validate().to_dict()
+    return load_config(STUDIES[study].reference_files()[0]).validate().to_dict()
 
 
-def _command(name: str, root: Path, data_root: str) -> list[str]:
+def _command(name: str, root: Path, data_root: str, study: str = "shapes") -> list[str]:
     from metareg.core.config import config_from_dict
 
+    spec = STUDIES[study]
     run = root / name
     run.mkdir(parents=True, exist_ok=True)
-    config = config_from_dict(_merge(base_config(), VARIANTS[name][0])).validate()
+    config = config_from_dict(_merge(base_config(study), spec.variants[name][0])).validate()
     path = run / "study.yaml"
     path.write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
     steps = config.train.steps
-    cmd = [sys.executable, "-m", "metareg", "train", "--config", str(path), "--dataset", "synthshapes40"]
-    cmd += ["--data-root", data_root, "--out", str(run), "--pairing", "one_to_one"]
+    cmd = [sys.executable, "-m", "metareg", "train", "--config", str(path), "--dataset", spec.dataset]
+    cmd += ["--data-root", data_root, "--out", str(run), "--pairing", config.train.pairing]
     # the validation and checkpoint cadence of reproduce's runs (Reproduction.model)
     cmd += ["--val-every", str(steps // 12), "--val-limit", "200", "--ckpt-every", str(steps // 20)]
     if (run / "checkpoint.pt").exists():
@@ -91,10 +177,11 @@ def _command(name: str, root: Path, data_root: str) -> list[str]:
     return cmd
 
 
-def run(names: list[str], root: Path, jobs: int, data_root: str) -> None:
+def run(names: list[str], root: Path, jobs: int, data_root: str, study: str = "shapes") -> None:
     from metareg.data.named import EMBEDDED_SIZES, ensure_embedded
 
-    ensure_embedded("synthshapes40", data_root, EMBEDDED_SIZES["synthshapes40"])  # once, before the jobs
+    dataset = STUDIES[study].dataset
+    ensure_embedded(dataset, data_root, EMBEDDED_SIZES[dataset])  # once, before the jobs
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     pending, active, failed = list(names), [], []
     root.mkdir(parents=True, exist_ok=True)
@@ -103,7 +190,7 @@ def run(names: list[str], root: Path, jobs: int, data_root: str) -> None:
             name = pending.pop(0)
             log = open(root / f"{name}.log", "a")
             print(f"{time.strftime('%H:%M:%S')} start {name}", flush=True)
-            cmd = _command(name, root, data_root)
+            cmd = _command(name, root, data_root, study)
             active.append((name, subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)))
         time.sleep(5)
         for name, proc in list(active):
@@ -134,7 +221,7 @@ def _summary(rows: list[dict]) -> dict:
     }
 
 
-def report(root: Path, out: Path) -> None:
+def report(root: Path, out: Path, study: str = "shapes") -> None:
     import shutil
 
     import matplotlib
@@ -144,9 +231,10 @@ def report(root: Path, out: Path) -> None:
 
     from metareg.engine.provenance import provenance, provenance_line
 
+    spec = STUDIES[study]
     prov = provenance()  # before this report rewrites its own files, which would mark the tree changed
     runs: dict[str, Path] = {}
-    for name in VARIANTS:
+    for name in spec.variants:
         dst = out / "runs" / name
         src = root / name
         if (src / "val.csv").exists():
@@ -156,10 +244,12 @@ def report(root: Path, out: Path) -> None:
                     shutil.copyfile(src / f, dst / f)
         if (dst / "val.csv").exists():
             runs[name] = dst / "val.csv"
-    refs = {n: REFERENCE / r / "val.csv" for n, r in {**TRAINED, **SEEDS}.items()}
+    refs = {"reference": spec.reference_files()[1], **spec.beside}
     summary = {n: _summary(_val(p)) for n, p in {**refs, **runs}.items()}
-    seeds = [summary[n]["val_epe_last3"] for n in ("reference", *SEEDS)]
-    spread = round(max(seeds) - min(seeds), 4)
+    spread = None
+    if spec.seeds:
+        seeds = [summary[n]["val_epe_last3"] for n in ("reference", *spec.seeds)]
+        spread = round(max(seeds) - min(seeds), 4)
     reference_rows = _val(refs["reference"])
     for name in runs:
         steps = summary[name]["steps"]
@@ -171,60 +261,80 @@ def report(root: Path, out: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, path in {**refs, **runs}.items():
         rows = _val(path)
-        style = {"color": "0.6", "lw": 1} if name in SEEDS else {"lw": 2 if name == "reference" else 1.5}
+        grey = name in spec.beside  # the reference's other seeds, or the baseline
+        style = {"color": "0.6", "lw": 1} if grey else {"lw": 2 if name == "reference" else 1.5}
         ax.plot([r["step"] for r in rows], [r["epe"] for r in rows], label=name, **style)
     ax.set_xlabel("step (batch 16)")
-    ax.set_ylabel("validation EPE (200 pairs of the training categories)")
-    ax.set_title("Readings of the paper, long preset's ours, seed 0, one-to-one pairs")
+    held_out = "200 pairs of the training categories" if study == "shapes" else "held-out training scenes"
+    ax.set_ylabel(f"validation EPE ({held_out})")
+    ax.set_title(spec.title)
     ax.grid(alpha=0.3)
     ax.legend()
     out.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(out / "recipe_curves.png", dpi=120)
-    variants = {n: v[1] for n, v in VARIANTS.items()}
+    fig.savefig(out / f"{spec.file}_curves.png", dpi=120)
+    variants = {n: v[1] for n, v in spec.variants.items()}
     result = {"seed_spread_last3": spread, "runs": summary, "variants": variants, "provenance": prov}
-    (out / "recipe.json").write_text(json.dumps(result, indent=2) + "\n")
+    if spread is None:
+        del result["seed_spread_last3"]
+    (out / f"{spec.file}.json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [
         "| run | reading | steps | val EPE, last 3 checks | final | best | vs reference, same steps |",
         "|---|---|---|---|---|---|---|",
     ]
     for name, s in summary.items():
-        what = variants.get(
-            name, "the recipe before this study" + (" (another seed)" if name in SEEDS else "")
-        )
-        if name in ADOPTED:
+        if name in variants:
+            what = variants[name]
+        elif name in spec.seeds:
+            what = spec.reference_what + " (another seed)"
+        elif name == "reference":
+            what = spec.reference_what
+        else:
+            what = f"the shipped {name} (no theta_2)"
+        if name in spec.adopted:
             what += " (adopted)"
         delta = f"{s['against_reference']:+.4f}" if "against_reference" in s else "-"
         lines.append(
             f"| {name} | {what} | {s['steps']} | {s['val_epe_last3']:.4f} | {s['val_epe_final']:.4f} "
             f"| {s['val_epe_best']:.4f} | {delta} |"
         )
-    lines.append("")
-    lines.append(f"Seed spread of the recipe before this study (seeds 0-2, last 3 checks): {spread:.4f}.")
+    if spread is not None:
+        lines.append("")
+        lines.append(f"Seed spread of the recipe before this study (seeds 0-2, last 3 checks): {spread:.4f}.")
     lines += ["", provenance_line(prov) + " (the report; each run's own start is in its checkpoint)"]
-    (out / "recipe.md").write_text("\n".join(lines) + "\n")
+    (out / f"{spec.file}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
+    names = "; ".join(f"{k}: {', '.join(v.variants)}" for k, v in STUDIES.items())
     r = sub.add_parser("run", help="train the variants")
-    r.add_argument("names", nargs="*", help=f"variants (default: all): {', '.join(VARIANTS)}")
+    r.add_argument("names", nargs="*", help=f"variants (default: all of the study). {names}")
+    r.add_argument("--study", choices=list(STUDIES), default="shapes")
     r.add_argument("--root", type=Path, required=True, help="run folders, outside the work tree")
     r.add_argument("--data-root", default="data")
     r.add_argument("--jobs", type=int, default=2)
     s = sub.add_parser("report", help="curves and table from the run folders (or the copied logs)")
+    s.add_argument("--study", choices=list(STUDIES), default="shapes")
     s.add_argument("--root", type=Path, required=True)
-    s.add_argument("--out", type=Path, default=Path("results/study/recipe"))
+    s.add_argument(
+        "--out", type=Path, default=None, help="default: results/study/recipe or results/study/scenes"
+    )
     a = p.parse_args()
+    spec = STUDIES[a.study]
     if a.cmd == "run":
-        unknown = [n for n in a.names if n not in VARIANTS]
+        unknown = [n for n in a.names if n not in spec.variants]
         if unknown:
-            p.error(f"unknown variant(s) {', '.join(unknown)}; expected among {', '.join(VARIANTS)}")
-        run(a.names or list(VARIANTS), a.root, a.jobs, a.data_root)
+            p.error(
+                f"unknown variant(s) {', '.join(unknown)} of the {a.study} study; expected among "
+                f"{', '.join(spec.variants)}"
+            )
+        run(a.names or list(spec.variants), a.root, a.jobs, a.data_root, a.study)
     else:
-        report(a.root, a.out)
+        default = "recipe" if a.study == "shapes" else "scenes"
+        report(a.root, a.out or Path("results/study") / default, a.study)
 
 
 if __name__ == "__main__":

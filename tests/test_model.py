@@ -8,7 +8,7 @@ import torch
 
 from metareg.core import ops
 from metareg.core.config import LearnerConfig, MetaConfig, preset
-from metareg.core.layers import MetaLinear, SetConv, SharedMLP, reuse_neighbourhoods
+from metareg.core.layers import MetaLinear, PairGroupNorm, SetConv, SharedMLP, reuse_neighbourhoods
 from metareg.core.learner import RegistrationLearner
 from metareg.core.meta import HyperNetwork, MetaRegistration, TaskEncoder
 from metareg.core.metrics import flow_metrics
@@ -287,6 +287,67 @@ def test_pair_scale_leaves_the_f3d_baseline_alone():
     a = with_flag(s, t)["flow"]
     torch.manual_seed(0)
     assert torch.equal(a, paper(s, t)["flow"])
+
+
+def test_pair_group_norm_is_group_norm_over_each_pairs_points():
+    # slow reference: torch's group norm on (B, C, points), one pair at a time
+    norm = PairGroupNorm(12, 4)
+    with torch.no_grad():
+        norm.weight.uniform_(0.5, 2)
+        norm.bias.uniform_(-1, 1)
+    y = torch.randn(3, 5, 7, 12) * 3 + 1
+    expected = torch.stack(
+        [
+            torch.nn.functional.group_norm(p.reshape(-1, 12).t().unsqueeze(0), 4, norm.weight, norm.bias)
+            .squeeze(0)
+            .t()
+            .reshape(5, 7, 12)
+            for p in y
+        ]
+    )
+    torch.testing.assert_close(norm(y), expected, atol=1e-5, rtol=1e-5)
+    assert [PairGroupNorm.groups_for(c) for c in (64, 48, 12, 7)] == [32, 16, 4, 1]
+
+
+def test_group_norm_keeps_one_pair_from_taking_over_and_only_in_meta_layers():
+    # As with pair_scale above: pair 0's effective weights of a meta-learned layer scaled by 100.
+    # With meta.norm 'group' the other pairs' flows stay what they were.
+    model = MetaRegistration(_tiny(norm="group", meta_layers=("sa*",))).train()
+    learner = model.learner
+    shapes = learner.meta_layer_shapes(model.config.meta.meta_layers)
+    kinds = {
+        layer.key: type(norm).__name__
+        for m in learner.modules()
+        if isinstance(m, SharedMLP)
+        for layer, norm in zip(m.layers, m.norms)
+    }
+    assert {kinds[k] for k in shapes} == {"PairGroupNorm"}
+    assert {v for k, v in kinds.items() if k not in shapes} <= {"BatchNorm1d", "Identity"}
+    s, t = _pair(B=3)
+    theta = _random_theta_2(shapes, 3)
+    key = next(iter(shapes))
+    w1 = next(m.weight for m in learner.modules() if isinstance(m, MetaLinear) and m.key == key)
+    scaled = {k: v.clone() for k, v in theta.items()}
+    scaled[key][0] = 100 * (w1 + theta[key][0]) - w1
+    with torch.no_grad():
+        before, after = learner(s, t, theta), learner(s, t, scaled)
+    torch.testing.assert_close(before[1:], after[1:], atol=1e-4, rtol=1e-4)
+    # F3D has no meta-learned layer: its batch norms stay whatever meta.norm says
+    f3d = MetaRegistration(_tiny(enabled=False, norm="group"))
+    assert not any(isinstance(m, PairGroupNorm) for m in f3d.modules())
+
+
+def test_theta2_warmup_schedule():
+    meta = MetaConfig(theta2_warmup=4)
+    assert [meta.theta2_scale(s) for s in (0, 3, 4, 5, 6, 8, 100)] == [0, 0, 0, 0.25, 0.5, 1, 1]
+    assert MetaConfig().theta2_scale(0) == 1.0
+    cfg = _tiny(theta2_warmup=4)
+    with pytest.raises(ValueError, match="meta.theta2_warmup = 4 steps off"):
+        dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=7)).validate()
+    with pytest.raises(ValueError, match="meta.theta2_warmup must be >= 0"):
+        MetaConfig(theta2_warmup=-1).validate()
+    with pytest.raises(ValueError, match="meta.norm must be 'batch' or 'group'"):
+        MetaConfig(norm="layer").validate()
 
 
 # ---------------------------------------------------------------- the task encoder

@@ -1,5 +1,6 @@
 """Provenance records and model cards: what a result file or a shipped model says about its origin."""
 
+import dataclasses
 import json
 import re
 import subprocess
@@ -63,6 +64,13 @@ def test_the_configuration_digest_tells_protocols_apart():
     assert record["pairing"] == "independent" and record["preset"] == "tiny" and record["table"] == "table2"
     assert record["config_digest"] == prov.config_digest(other)
     json.dumps(record)  # plain data
+    # a field added later counts only away from its neutral value: recorded digests stay valid
+    old = c.to_dict()
+    for name in ("norm", "theta2_warmup"):
+        del old["meta"][name]
+    assert prov.config_digest(old) == prov.config_digest(c)
+    grouped = dataclasses.replace(c, meta=dataclasses.replace(c.meta, norm="group"))
+    assert prov.config_digest(grouped) != prov.config_digest(c)
 
 
 def test_pairing_is_part_of_the_configuration():

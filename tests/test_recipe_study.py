@@ -1,4 +1,4 @@
-"""The recipe study (`benchmarks/recipe_study.py`): each variant is the reference, one reading changed."""
+"""The recipe studies (`benchmarks/recipe_study.py`): each variant is the reference, one reading changed."""
 
 import sys
 from pathlib import Path
@@ -24,8 +24,9 @@ def test_the_long_preset_is_the_reference_with_the_adopted_readings():
     """The reference is the long preset's seed-0 ours on one-to-one pairs as it was before the
     study; the preset today is that configuration with exactly the adopted variants' knobs."""
     base = study.base_config()
-    for name in study.ADOPTED:
-        base = study._merge(base, study.VARIANTS[name][0])
+    shapes = study.STUDIES["shapes"]
+    for name in shapes.adopted:
+        base = study._merge(base, shapes.variants[name][0])
     preset = Reproduction("long", progress=False).config(meta=True, seed=0)
     assert config_from_dict(base).validate() == preset
     assert preset.train.pairing == "one_to_one" and preset.meta.enabled
@@ -56,3 +57,27 @@ def test_each_variant_changes_exactly_its_reading(tmp_path, name, field, value):
         assert {k for k in keys if k.startswith(("fp", "head"))} and not any(
             k.startswith(("fp", "head")) for k in reference
         )
+
+
+@pytest.mark.parametrize(
+    ("name", "changed"),
+    [
+        ("pair_scale", {"loss.theta_weight": 0.0, "meta.pair_scale": True}),
+        ("group_norm", {"loss.theta_weight": 0.0, "meta.norm": "group"}),
+        ("warmup", {"loss.theta_weight": 0.0, "meta.theta2_warmup": 750}),
+        ("shape_recipe", {"meta.meta_layers": ("*",), "loss.kl_weight": 0.3}),
+    ],
+)
+def test_each_scene_variant_changes_exactly_its_remedy(tmp_path, name, changed):
+    """The scene study's reference is the shipped scene model of ours, which is what the long
+    preset trains today; each remedy replaces its theta_2 penalty (the shape recipe keeps it)."""
+    reference = config_from_dict(study.base_config("scenes")).validate()
+    assert reference == Reproduction("long", progress=False).config(meta=True, task="scenes")
+    assert reference.loss.theta_weight == 1.0
+    cmd = study._command(name, tmp_path, str(tmp_path / "data"), "scenes")
+    assert cmd[cmd.index("--dataset") + 1] == "flyingshapes3d"
+    variant = load_config(Path(cmd[cmd.index("--config") + 1]))
+    base, new = dict(_flat(reference.to_dict())), dict(_flat(variant.to_dict()))
+    assert {k: new[k] for k in base if base[k] != new[k]} == changed
+    # the scene runs validate as reproduce's do: every twelfth of the 4500 steps
+    assert cmd[cmd.index("--val-every") + 1] == "375"

@@ -131,6 +131,25 @@ def test_batch_norm_freezes_at_its_step_and_resumes_exactly(tmp_path):
         _config(2, bn_freeze_step=-1).validate()
 
 
+def test_theta2_warmup_keeps_the_hypernetwork_still_while_off_and_resumes_exactly(tmp_path):
+    data = RigidPairs(_clouds(), train=True)
+    cfg = _config(6)
+    cfg = dataclasses.replace(cfg, meta=dataclasses.replace(cfg.meta, theta2_warmup=2))
+    start = Trainer(cfg, data, tmp_path / "off", progress=False)
+    f2 = {k: v.clone() for k, v in start.model.hyper.state_dict().items()}
+    start.fit(2)  # steps 0 and 1: theta_2 off, so no gradient reaches f2 (Adam then moves nothing)
+    assert all(torch.equal(v, start.model.hyper.state_dict()[k]) for k, v in f2.items())
+    assert start.model.theta2_scale == 1.0  # a trained model is used with its full theta_2
+    start.fit()  # steps 2-5: ramped up, then full
+    assert any(not torch.equal(v, start.model.hyper.state_dict()[k]) for k, v in f2.items())
+    part = Trainer(cfg, data, tmp_path / "part", ckpt_every=3, progress=False)
+    part.fit(3)
+    resumed = Trainer(cfg, data, tmp_path / "part", progress=False, resume=True)
+    resumed.fit()
+    for k, v in start.model.state_dict().items():
+        assert torch.equal(v, resumed.model.state_dict()[k]), k
+
+
 @pytest.mark.slow
 def test_resume_refuses_another_configuration(tmp_path):
     data = RigidPairs(_clouds(), train=True)

@@ -117,6 +117,21 @@ class MetaConfig:
     # statistics (see metareg.core.layers.SharedMLP). Not in the paper; False is the paper's
     # learner (and what every checkpoint written before the field existed was trained with).
     pair_scale: bool = False
+    # 'group': the batch norms of the meta-learned layers become group norms (32 channel groups or
+    # the largest power of two below that divides the width), whose statistics are each pair's own,
+    # so no pair's theta_2 can shift another pair's normalisation. Not in the paper; 'batch' is the
+    # paper's learner (and every checkpoint written before the field existed).
+    norm: str = "batch"
+    # Steps with theta_2 off at the start of training, followed by as many over which it is scaled
+    # up linearly to its full size (0: no warm-up, the paper's). Why: the learner's batch norms
+    # settle on theta_1 alone before any pair's theta_2 can move them. A training schedule, like
+    # the learning rate: a model loaded from a checkpoint always uses its full theta_2.
+    theta2_warmup: int = 0
+
+    def theta2_scale(self, step: int) -> float:
+        """The factor on theta_2 at training step ``step`` under ``theta2_warmup``."""
+        w = self.theta2_warmup
+        return 1.0 if w == 0 else min(1.0, max(0.0, (step - w) / w))
 
     def validate(self) -> None:
         if self.latent_dim < 1 or self.recon_points < 1 or self.rank < 1:
@@ -127,6 +142,10 @@ class MetaConfig:
             raise ValueError("meta.encoder_widths and meta.hyper_widths must not be empty.")
         if any(c < 1 for c in (*self.encoder_widths, *self.hyper_widths)):
             raise ValueError("meta widths must be positive.")
+        if self.norm not in ("batch", "group"):
+            raise ValueError(f"meta.norm must be 'batch' or 'group', got '{self.norm}'.")
+        if self.theta2_warmup < 0:
+            raise ValueError(f"meta.theta2_warmup must be >= 0 steps, got {self.theta2_warmup}.")
 
 
 @dataclass(frozen=True)
@@ -207,6 +226,11 @@ class Config:
             raise ValueError(
                 f"learner.architecture '{self.learner.architecture}' is a baseline without meta-learned "
                 f"layers: set meta.enabled: false."
+            )
+        if self.meta.enabled and 2 * self.meta.theta2_warmup > self.train.steps:
+            raise ValueError(
+                f"meta.theta2_warmup = {self.meta.theta2_warmup} steps off and as many ramping up exceed "
+                f"train.steps = {self.train.steps}: training would end before theta_2 is at full size."
             )
         if self.chunk_bytes < 1:
             raise ValueError(f"chunk_bytes must be positive, got {self.chunk_bytes}.")

@@ -125,8 +125,11 @@ class SharedMLP(nn.Module):
             if self.pair_scale and theta_2 is not None and layer.key in theta_2:
                 y = y / pair_rms(y)
             shape = y.shape
-            # BN over every point of every pair: the (B, ..., C) -> (P, C) view is free.
-            y = norm(y.reshape(-1, shape[-1]))
+            if isinstance(norm, PairGroupNorm):
+                y = norm(y).reshape(-1, shape[-1])
+            else:
+                # BN over every point of every pair: the (B, ..., C) -> (P, C) view is free.
+                y = norm(y.reshape(-1, shape[-1]))
             if pool_dim is not None and i == n - 1:
                 # ReLU is monotonic, so max-pooling first gives the same values and gradients
                 # with the last ReLU on the K-times smaller pooled tensor.
@@ -138,6 +141,41 @@ class SharedMLP(nn.Module):
                 # gradient in the backward pass.
                 y = torch.relu_(y).view(shape)
         return y if pool_dim is None else max_pool(y, pool_dim)
+
+
+class PairGroupNorm(nn.Module):
+    """Group norm over each pair's own points: y (B, ..., C) -> the same shape.
+
+    The C channels fall into ``groups`` groups; every pair's values in a group, over all its
+    points (and neighbours), are normalised to zero mean and unit variance, then scaled and
+    shifted per channel. Unlike batch norm nothing is shared between the pairs of a batch, and
+    training and evaluation compute the same (no running statistics).
+    """
+
+    def __init__(self, channels: int, groups: int, eps: float = 1e-5):
+        super().__init__()
+        if channels % groups:
+            raise ValueError(f"{channels} channels do not split into {groups} groups.")
+        self.channels, self.groups, self.eps = channels, groups, eps
+        self.weight = nn.Parameter(torch.ones(channels))
+        self.bias = nn.Parameter(torch.zeros(channels))
+
+    @staticmethod
+    def groups_for(channels: int, most: int = 32) -> int:
+        """The largest power of two up to ``most`` that divides ``channels``."""
+        g = most
+        while channels % g:
+            g //= 2
+        return g
+
+    def forward(self, y: torch.Tensor) -> torch.Tensor:
+        g = y.reshape(y.shape[0], -1, self.groups, self.channels // self.groups)  # (B, P, G, C/G)
+        var, mean = torch.var_mean(g, dim=(1, 3), keepdim=True, correction=0)
+        g = (g - mean) * torch.rsqrt(var + self.eps)
+        return g.reshape(y.shape) * self.weight + self.bias
+
+    def extra_repr(self) -> str:
+        return f"{self.channels}, groups={self.groups}"
 
 
 def pair_rms(y: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from .config import Config, MetaConfig
-from .layers import SharedMLP, Theta2
+from .layers import PairGroupNorm, SharedMLP, Theta2
 from .learner import RegistrationLearner, check_pair
 
 __all__ = ["TaskEncoder", "HyperNetwork", "MetaRegistration", "hypernetwork_parameter_count"]
@@ -179,15 +179,24 @@ class MetaRegistration(nn.Module):
         if self.meta_enabled:
             self.encoder = TaskEncoder(config.meta)
             self.hyper = HyperNetwork(config.meta, self.learner.meta_layer_shapes(config.meta.meta_layers))
+            meta_keys = set(self.hyper.layer_shapes)
             for module in self.learner.modules():
                 if isinstance(module, SharedMLP):
                     module.pair_scale = config.meta.pair_scale
+                    if config.meta.norm == "group":
+                        _group_norms(module, meta_keys)
+        # The factor on theta_2: 1 but during a warm-up (meta.theta2_warmup), where the trainer
+        # sets it step by step.
+        self.theta2_scale = 1.0
 
     def encode_task(self, source: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
         """VAE outputs of both clouds (keys suffixed _s / _g) and theta_2 for the pair."""
         es, eg = self.encoder(source), self.encoder(target)
         out = {f"{k}_s": v for k, v in es.items()} | {f"{k}_g": v for k, v in eg.items()}
-        out["theta_2"] = self.hyper(es["latent"], eg["latent"])
+        theta_2 = self.hyper(es["latent"], eg["latent"])
+        if self.theta2_scale != 1.0:
+            theta_2 = {key: self.theta2_scale * delta for key, delta in theta_2.items()}
+        out["theta_2"] = theta_2
         return out
 
     def forward(
@@ -212,3 +221,11 @@ class MetaRegistration(nn.Module):
             count["task_encoder"] = sum(p.numel() for p in self.encoder.parameters())
             count["hypernetwork"] = sum(p.numel() for p in self.hyper.parameters())
         return count
+
+
+def _group_norms(mlp: SharedMLP, keys: set[str]) -> None:
+    """Replace the batch norms after ``mlp``'s meta-learned layers (``keys``) by group norms."""
+    for i, (layer, norm) in enumerate(zip(mlp.layers, mlp.norms)):
+        if layer.key in keys and isinstance(norm, nn.BatchNorm1d):
+            c = norm.num_features
+            mlp.norms[i] = PairGroupNorm(c, PairGroupNorm.groups_for(c))

@@ -108,10 +108,20 @@ def shown_command(argv: list[str] | None = None) -> str:
     return " ".join(shlex.quote(a) for a in [*head, *(_shown_arg(a) for a in argv[1:])])
 
 
+#: Configuration fields added after digests were first recorded, with the value that leaves the
+#: model as it was before them. At that value a field is left out of the digest, so that the
+#: digests already written into result files and model cards still name their configurations.
+LATER_FIELDS = {("meta", "norm"): "batch", ("meta", "theta2_warmup"): 0}
+
+
 def config_digest(config) -> str:
     """First 12 hex digits of the SHA-256 of a configuration's canonical JSON (a :class:`Config`
     or its dict): equal digests mean equal configurations."""
     d = config.to_dict() if hasattr(config, "to_dict") else config
+    d = {k: dict(v) if isinstance(v, dict) else v for k, v in d.items()}
+    for (section, name), neutral in LATER_FIELDS.items():
+        if section in d and d[section].get(name, neutral) == neutral:
+            d[section].pop(name, None)
     text = json.dumps(d, sort_keys=True, separators=(",", ":"), default=list)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 

@@ -302,6 +302,11 @@ class Trainer:
                 if isinstance(m, nn.modules.batchnorm._BatchNorm):
                     m.eval()
 
+    def _set_theta2_scale(self) -> None:
+        """theta_2's factor for the coming step (meta.theta2_warmup): 0, then a linear ramp, then 1."""
+        if self.config.meta.enabled:
+            self.model.theta2_scale = self.config.meta.theta2_scale(self.step)
+
     def _autocast(self):
         if self.amp is None:
             return contextlib.nullcontext()
@@ -358,6 +363,7 @@ class Trainer:
         for batch in loader:
             if self.step == c.train.bn_freeze_step > 0:
                 self._train_mode()  # from here on batch norm uses (and keeps) its running statistics
+            self._set_theta2_scale()
             batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
             try:
                 with self._autocast():
@@ -403,12 +409,16 @@ class Trainer:
                 }
                 self._log("train.csv", last)
             if self.val_set is not None and self.val_every and self.step % self.val_every == 0:
+                self._set_theta2_scale()  # the model as it trains on from here
                 val = self.validate()
                 self._log("val.csv", {"step": self.step, **val})
             if self.step % self.ckpt_every == 0 or self.step == total:
                 self.save()
         if bar is not None:
             bar.close()
+        # The trained model as a checkpoint loads it: full theta_2 (Config.validate keeps the
+        # warm-up shorter than half the steps, so training ends on it too).
+        self.model.theta2_scale = 1.0
         if self._writer is not None:
             self._writer.close()
         if val is not None:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from ..core.config import Config, LossConfig, config_from_dict
+from ..core.config import Config, LossConfig, MetaConfig, config_from_dict
 from ..data.named import EMBEDDED_SIZES, splits
 from ..engine.checkpoint import load_checkpoint, model_from_checkpoint
 from ..engine.evaluate import evaluate, format_table, write_json
@@ -127,14 +127,17 @@ class Reproduction:
             seed=seed,
         )
         # Fields that act only where there is a meta-learner stay at their defaults for F3D
-        # (pair_scale on theta_2, theta_weight penalising it, kl_weight on the task encoder), so
-        # that tuning them leaves F3D's configuration, and with it its trained runs, as they are.
+        # (pair_scale, norm and theta2_warmup around theta_2, theta_weight penalising it, kl_weight
+        # on the task encoder), so that tuning them leaves F3D's configuration, and with it its
+        # trained runs, as they are.
         # meta_layers is left as the preset has it: the shipped F3D models were trained with it.
         m = dataclasses.replace(
             base.meta,
             enabled=meta,
             latent_dim=latent_dim or base.meta.latent_dim,
             pair_scale=base.meta.pair_scale and meta,
+            norm=base.meta.norm if meta else MetaConfig().norm,
+            theta2_warmup=base.meta.theta2_warmup if meta else MetaConfig().theta2_warmup,
         )
         loss = dataclasses.replace(
             base.loss,
