@@ -1,5 +1,6 @@
 """The shipped models: weights only, within the size budget, and reused by what uses them."""
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -15,7 +16,9 @@ WEIGHTS = sorted(PRETRAINED.rglob("*.pt"))
 def test_shipped_weights_fit_the_budget():
     assert WEIGHTS, "no shipped model found"
     total = sum(p.stat().st_size for p in WEIGHTS)
-    assert total <= 60 * 2**20, f"shipped weights take {total / 2**20:.1f} MB, more than 60 MB"
+    # every seed of Table 2 (F3D 1.3 MB, ours 13 MB with theta_2 in every layer), Table 4's four
+    # scene models and the register tool's model
+    assert total <= 80 * 2**20, f"shipped weights take {total / 2**20:.1f} MB, more than 80 MB"
 
 
 @pytest.mark.parametrize("path", WEIGHTS, ids=lambda p: str(p.relative_to(PRETRAINED)))
@@ -30,22 +33,29 @@ def test_register_defaults_exist():
     assert DEFAULT_CHECKPOINT.is_file() and PAPER_CHECKPOINT.is_file()
 
 
-def test_long_reproduction_reuses_the_shipped_table4_models_and_refuses_another_pairing(tmp_path, capsys):
-    # With an empty runs folder, reproduce --preset long takes a shipped seed-0 model instead of
-    # training only where its configuration equals the preset's, pairing included: the shipped
-    # rigid-shape models were trained on independent pairs, the preset trains one-to-one.
+def test_long_reproduction_reuses_every_shipped_model_and_refuses_another_configuration(tmp_path, capsys):
+    # With an empty runs folder, reproduce --preset long takes a shipped model instead of training
+    # only where its configuration equals the preset's: every seed of Table 2 (so that Tables 2 and
+    # 3 come back by evaluation alone) and Table 4's scene models.
     r = Reproduction("long", runs=tmp_path / "runs", data_root=tmp_path / "data")
+    for seed in range(r.p.seeds):
+        suffix = "" if seed == 0 else f"_seed{seed}"
+        for run, meta in (("f3d", False), ("meta_v128", True)):
+            cfg = r.config(meta=meta, seed=seed)
+            assert cfg.train.pairing == "one_to_one"
+            assert r.shipped_model(run + suffix, r.p.shapes, cfg) is not None, run + suffix
     for run, meta in (("f3d", False), ("meta_v128", True)):
-        assert r.config(meta=meta).train.pairing == "one_to_one"
-        assert r.shipped_model(run, r.p.shapes, r.config(meta=meta)) is None, run
-        assert "train.pairing independent, not one_to_one" in capsys.readouterr().out
-        # Table 4's scene models, trained with the preset's scene configuration, are reused
         assert r.shipped_model(run, r.p.scenes, r.config(meta=meta, task="scenes")) is not None, run
     # and Table 4's FlowNet3D ablations (EM, LM), trained for the same scene steps
     for run, architecture in (("em", "early_mixture"), ("lm", "late_mixture")):
         cfg = r.config(meta=False, architecture=architecture, task="scenes")
         assert cfg.train.steps == r.p.scene_steps
         assert r.shipped_model(run, r.p.scenes, cfg) is not None, run
+    # a model of another protocol is refused, saying which field differs, and would be retrained
+    f3d = r.config(meta=False)
+    independent = dataclasses.replace(f3d, train=dataclasses.replace(f3d.train, pairing="independent"))
+    assert r.shipped_model("f3d", r.p.shapes, independent) is None
+    assert "train.pairing one_to_one, not independent" in capsys.readouterr().out
 
 
 def test_long_scene_penalty_on_theta_2_applies_to_ours_only(tmp_path):

@@ -70,9 +70,7 @@ meta:
   mode: factorized
   rank: 8
   meta_layers:
-  - sa*
-  - fe.*
-  - su*
+  - '*'
   full_max_params: 250000000
   pair_scale: false
 loss:
@@ -91,5 +89,5 @@ train:
   steps: 6000
   seed: 0
   bn_freeze_step: 0
-  pairing: independent
+  pairing: one_to_one
 chunk_bytes: 268435456
