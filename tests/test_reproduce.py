@@ -176,3 +176,19 @@ def test_table5_reports_both_kittilike_constructions(tmp_path, monkeypatch):
     assert seen == [("kittilike", 512, 1)] * 4 + [("kittilike_sweeps", 512, 1)] * 4
     md = (tmp_path / "res" / "tiny" / "table5.md").read_text()
     assert "| F3D (paper) |" in md and f"F3D{sweeps} (paper)" not in md
+
+
+def test_a_table_names_the_commit_and_tree_its_invocation_started_from(tmp_path, monkeypatch):
+    # --ship writes the models into the tree before the table is written: the table's provenance
+    # is still the state the command started from, not the tree it left.
+    import time
+
+    from metareg.engine import provenance as prov
+    from metareg.reproduce import Reproduction
+
+    states = iter([("abc1234", True)])
+    monkeypatch.setattr(prov, "git_state", lambda *a, **k: next(states, ("abc1234", False)))
+    r = Reproduction("tiny", data_root=tmp_path / "data", runs=tmp_path / "runs", results=tmp_path / "res")
+    record = r.write("table2", {}, [], time.perf_counter())["provenance"]
+    assert (record["commit"], record["tree_clean"]) == ("abc1234", True)
+    assert "commit abc1234," in (tmp_path / "res" / "tiny" / "table2.md").read_text()

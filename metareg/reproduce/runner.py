@@ -20,6 +20,7 @@ from ..core.config import Config, LossConfig, MetaConfig, config_from_dict
 from ..data.named import EMBEDDED_SIZES, splits
 from ..engine.checkpoint import load_checkpoint, model_from_checkpoint
 from ..engine.evaluate import evaluate, format_table, write_json
+from ..engine import provenance as _provenance
 from ..engine.provenance import config_digest, cpu_name, provenance, provenance_line, shown_path
 from .paper import PAPER
 from .presets import REPRO_PRESETS
@@ -94,6 +95,9 @@ class Reproduction:
             raise ValueError("Parallel trainings (jobs > 1) are for CPU; on a GPU use jobs = 1.")
         self.jobs = jobs
         self.paths = {"data_root": str(data_root), "runs": str(runs), "results": str(results)}
+        # The commit and tree state the invocation started from: what a table's provenance names,
+        # since shipping models (--ship) changes the tree before the table is written.
+        self.started_at = _provenance.git_state()
         self.trained: dict[str, dict] = {}
         # Shipped weights (metareg/pretrained/<shipped>/) stand in for runs not in the runs folder,
         # unless retrain: then every such run trains from scratch.
@@ -365,6 +369,7 @@ class Reproduction:
             shape_config_digest=config_digest(shapes),
             scene_config_digest=config_digest(self.config(meta=True, task="scenes")),
         )
+        prov["commit"], prov["tree_clean"] = self.started_at
         md = [
             f"# {table} — reproduction preset `{self.name}`",
             "",
