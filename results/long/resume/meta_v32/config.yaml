@@ -56,8 +56,8 @@ learner:
   - 3
   in_features: 0
 meta:
-  enabled: false
-  latent_dim: 128
+  enabled: true
+  latent_dim: 32
   encoder_widths:
   - 32
   - 32
@@ -73,12 +73,14 @@ meta:
   - '*'
   full_max_params: 250000000
   pair_scale: false
+  norm: batch
+  theta2_warmup: 0
 loss:
   flow_weight: 1.0
   cycle_weight: 0.0
   chamfer_weight: 0.0
   recon_weight: 1.0
-  kl_weight: 0.001
+  kl_weight: 0.3
   theta_weight: 0.0
 train:
   num_points: 512
