@@ -18,9 +18,9 @@ import torch
 
 from ..core.config import Config, LossConfig, MetaConfig, config_from_dict
 from ..data.named import EMBEDDED_SIZES, splits
+from ..engine import provenance as _provenance
 from ..engine.checkpoint import load_checkpoint, model_from_checkpoint
 from ..engine.evaluate import evaluate, format_table, write_json
-from ..engine import provenance as _provenance
 from ..engine.provenance import config_digest, cpu_name, provenance, provenance_line, shown_path
 from .paper import PAPER
 from .presets import REPRO_PRESETS
