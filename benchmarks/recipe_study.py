@@ -46,16 +46,15 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import yaml
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 
 
-@dataclass(frozen=True)
-class Study:
+class Study(NamedTuple):
     """One study: its reference run's logs, the runs beside it, and the variants of that run."""
 
     dataset: str
