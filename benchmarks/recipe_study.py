@@ -68,6 +68,7 @@ class Study(NamedTuple):
     #: the variants whose reading the long preset (and the defaults) adopted after this study
     adopted: tuple[str, ...]
     reference_what: str  # what the reference is, in the report's table
+    held_out: str  # the validation pairs, in the curves' axis label
     title: str
     file: str  # <file>.json / .md / _curves.png
 
@@ -105,6 +106,7 @@ STUDIES: dict[str, Study] = {
         },
         adopted=("theta2_all", "kl_0.3"),
         reference_what="the recipe before this study",
+        held_out="200 pairs of the training categories",
         title="Readings of the paper, long preset's ours, seed 0, one-to-one pairs",
         file="recipe",
     ),
@@ -135,6 +137,7 @@ STUDIES: dict[str, Study] = {
         },
         adopted=(),
         reference_what="the shipped scene model of ours (theta_2 penalty 1)",
+        held_out="held-out training scenes",
         title="Remedies for theta_2 on scenes, long preset's ours, seed 0",
         file="scenes",
     ),
@@ -264,8 +267,7 @@ def report(root: Path, out: Path, study: str = "shapes") -> None:
         style = {"color": "0.6", "lw": 1} if grey else {"lw": 2 if name == "reference" else 1.5}
         ax.plot([r["step"] for r in rows], [r["epe"] for r in rows], label=name, **style)
     ax.set_xlabel("step (batch 16)")
-    held_out = "200 pairs of the training categories" if study == "shapes" else "held-out training scenes"
-    ax.set_ylabel(f"validation EPE ({held_out})")
+    ax.set_ylabel(f"validation EPE ({spec.held_out})")
     ax.set_title(spec.title)
     ax.grid(alpha=0.3)
     ax.legend()
@@ -332,8 +334,7 @@ def main() -> None:
             )
         run(a.names or list(spec.variants), a.root, a.jobs, a.data_root, a.study)
     else:
-        default = "recipe" if a.study == "shapes" else "scenes"
-        report(a.root, a.out or Path("results/study") / default, a.study)
+        report(a.root, a.out or Path("results/study") / spec.file, a.study)
 
 
 if __name__ == "__main__":

@@ -253,6 +253,19 @@ def test_theta_2_depends_on_the_targets_encoding():
     assert (flow - model(s, other)["flow"]).abs().max() > 1e-3 * flow.abs().max()
 
 
+def _flows_with_pair_0_scaled(learner, shapes):
+    """The flows of three pairs before and after pair 0's effective weights of the first
+    meta-learned layer are scaled by 100: (before, after), each (3, N, 3)."""
+    s, t = _pair(B=3)
+    theta = _random_theta_2(shapes, 3)
+    key = next(iter(shapes))
+    w1 = next(m.weight for m in learner.modules() if isinstance(m, MetaLinear) and m.key == key)
+    scaled = {k: v.clone() for k, v in theta.items()}
+    scaled[key][0] = 100 * (w1 + theta[key][0]) - w1
+    with torch.no_grad():
+        return learner(s, t, theta), learner(s, t, scaled)
+
+
 @pytest.mark.parametrize("pair_scale", [False, True])
 def test_pair_scale_keeps_one_pair_from_taking_over_the_batch_norms(pair_scale):
     # Pair 0's effective weights of the first meta-learned layer scaled by 100: with the paper's
@@ -261,14 +274,7 @@ def test_pair_scale_keeps_one_pair_from_taking_over_the_batch_norms(pair_scale):
     model = MetaRegistration(_tiny(pair_scale=pair_scale)).train()
     learner = model.learner
     shapes = learner.meta_layer_shapes(model.config.meta.meta_layers)
-    s, t = _pair(B=3)
-    theta = _random_theta_2(shapes, 3)
-    key = next(iter(shapes))
-    w1 = next(m.weight for m in learner.modules() if isinstance(m, MetaLinear) and m.key == key)
-    scaled = {k: v.clone() for k, v in theta.items()}
-    scaled[key][0] = 100 * (w1 + theta[key][0]) - w1
-    with torch.no_grad():
-        before, after = learner(s, t, theta), learner(s, t, scaled)
+    before, after = _flows_with_pair_0_scaled(learner, shapes)
     others_same = torch.allclose(before[1:], after[1:], atol=1e-4)
     assert others_same == pair_scale
     if pair_scale:
@@ -323,14 +329,7 @@ def test_group_norm_keeps_one_pair_from_taking_over_and_only_in_meta_layers():
     }
     assert {kinds[k] for k in shapes} == {"PairGroupNorm"}
     assert {v for k, v in kinds.items() if k not in shapes} <= {"BatchNorm1d", "Identity"}
-    s, t = _pair(B=3)
-    theta = _random_theta_2(shapes, 3)
-    key = next(iter(shapes))
-    w1 = next(m.weight for m in learner.modules() if isinstance(m, MetaLinear) and m.key == key)
-    scaled = {k: v.clone() for k, v in theta.items()}
-    scaled[key][0] = 100 * (w1 + theta[key][0]) - w1
-    with torch.no_grad():
-        before, after = learner(s, t, theta), learner(s, t, scaled)
+    before, after = _flows_with_pair_0_scaled(learner, shapes)
     torch.testing.assert_close(before[1:], after[1:], atol=1e-4, rtol=1e-4)
     # F3D has no meta-learned layer: its batch norms stay whatever meta.norm says
     f3d = MetaRegistration(_tiny(enabled=False, norm="group"))
