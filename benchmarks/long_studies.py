@@ -1,6 +1,6 @@
 """Measurements beside the `long` reproduction's tables, one subcommand each.
 
-    python benchmarks/long_studies.py seeds --latent 32 --seeds 1 2 --out results/long/table1_seeds_v32.json
+    python benchmarks/long_studies.py seeds --latent 32 --seeds 1 2 --out v32_seeds.json
     python benchmarks/long_studies.py icp --out results/long/icp_table2.md
     python benchmarks/long_studies.py reapply metareg/pretrained/long/synthshapes40/f3d.pt \
         metareg/pretrained/long/synthshapes40/meta_v128.pt --out results/long/reapply.txt

@@ -57,7 +57,7 @@ learner:
   in_features: 0
 meta:
   enabled: true
-  latent_dim: 32
+  latent_dim: 512
   encoder_widths:
   - 32
   - 32

@@ -57,7 +57,7 @@ learner:
   in_features: 0
 meta:
   enabled: true
-  latent_dim: 32
+  latent_dim: 256
   encoder_widths:
   - 32
   - 32
@@ -70,17 +70,17 @@ meta:
   mode: factorized
   rank: 8
   meta_layers:
-  - sa*
-  - fe.*
-  - su*
+  - '*'
   full_max_params: 250000000
   pair_scale: false
+  norm: batch
+  theta2_warmup: 0
 loss:
   flow_weight: 1.0
   cycle_weight: 0.0
   chamfer_weight: 0.0
   recon_weight: 1.0
-  kl_weight: 0.001
+  kl_weight: 0.3
   theta_weight: 0.0
 train:
   num_points: 512
@@ -89,6 +89,7 @@ train:
   lr_decay: 0.7
   lr_decay_steps: 1000
   steps: 6000
-  seed: 1
+  seed: 0
   bn_freeze_step: 0
+  pairing: one_to_one
 chunk_bytes: 268435456
