@@ -62,7 +62,7 @@ from metareg.core.baselines import icp as torch_icp
 from metareg.data.modelnet import euler_to_matrix
 from metareg.data.synthshapes import make_mesh
 from metareg.engine.checkpoint import load_model
-from metareg.engine.provenance import cpu_name, provenance_line
+from metareg.engine.provenance import cpu_name, provenance_line, shown_arg
 from metareg.engine.provenance import provenance as metareg_provenance
 from metareg.refine import alignment_quality, rotation_angle_deg
 from metareg.register import DEFAULT_CHECKPOINT, default_inlier_threshold, register
@@ -1024,7 +1024,7 @@ def _study_command(a, flag: str, middle: str = "", tail: str = "") -> str:
         f"{' '.join(a.conditions)}{middle}"
         + (f" --threads {a.threads}" if a.threads else "")
         + tail
-        + f" --out {a.out}"
+        + f" --out {shown_arg(str(a.out))}"
     )
 
 
@@ -1150,7 +1150,9 @@ def main() -> None:
     if a.big:
         big = big_scan(a.big)
         print(big.pop("printed"))
-        big["provenance"] = provenance(f"python benchmarks/registration.py --big FOLDER --out {a.out}")
+        big["provenance"] = provenance(
+            f"python benchmarks/registration.py --big FOLDER --out {shown_arg(str(a.out))}"
+        )
         print(json.dumps(big, indent=1))
         if a.out:
             a.out.mkdir(parents=True, exist_ok=True)
@@ -1221,7 +1223,7 @@ def main() -> None:
             + (f" --methods {' '.join(repr(m) for m in a.methods)}" if a.methods else "")
             + (f" --open3d-runs {a.open3d_runs}" if a.open3d_runs != 1 else "")
             + (" --split train" if a.split == "train" else "")
-            + f" --out {a.out}"
+            + f" --out {shown_arg(str(a.out))}"
         )
         meta = {
             "checkpoint": shown_path(a.checkpoint),

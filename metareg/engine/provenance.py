@@ -31,6 +31,7 @@ __all__ = [
     "config_digest",
     "shown_command",
     "shown_path",
+    "shown_arg",
     "cpu_name",
     "git_state",
 ]
@@ -80,7 +81,7 @@ def shown_path(path: str | os.PathLike) -> str:
         return str(path)
 
 
-def _shown_arg(arg: str) -> str:
+def shown_arg(arg: str) -> str:
     """An argument as a results file shows it: a path inside the repository relative to its root
     (:func:`shown_path`); an absolute path elsewhere by its last part only (a folder of one machine
     means nothing to a reader), e.g. '.../runs'."""
@@ -104,8 +105,8 @@ def shown_command(argv: list[str] | None = None) -> str:
     elif first.name in ("pytest", "__main__.py") or "pytest" in first.name:
         head = ["python", "-m", "pytest"]
     else:
-        head = ["python", _shown_arg(argv[0])]
-    return " ".join(shlex.quote(a) for a in [*head, *(_shown_arg(a) for a in argv[1:])])
+        head = ["python", shown_arg(argv[0])]
+    return " ".join(shlex.quote(a) for a in [*head, *(shown_arg(a) for a in argv[1:])])
 
 
 #: Configuration fields added after digests were first recorded, with the value that leaves the
