@@ -96,3 +96,16 @@ def tiny_model(tmp_path):
     path = tmp_path / "tiny.pt"
     save_checkpoint(path, {"config": model.config.to_dict(), "model": model.state_dict(), "step": 0})
     return path
+
+
+def test_a_study_records_its_output_folder_without_the_machines_path(tmp_path):
+    import argparse
+
+    out = tmp_path / "part75-any"
+    a = argparse.Namespace(pairs=5, conditions=["part75-any"], threads=1, out=out)
+    command = registration._study_command(a, "judge-study")
+    assert command.endswith("--out .../part75-any")
+    assert str(tmp_path) not in command
+    inside = Path(registration.__file__).resolve().parents[1] / "results" / "register"
+    a.out = inside
+    assert registration._study_command(a, "judge-study").endswith("--out results/register")
