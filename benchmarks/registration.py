@@ -62,7 +62,7 @@ from metareg.core.baselines import icp as torch_icp
 from metareg.data.modelnet import euler_to_matrix
 from metareg.data.synthshapes import make_mesh
 from metareg.engine.checkpoint import load_model
-from metareg.engine.provenance import cpu_name, provenance_line, shown_arg
+from metareg.engine.provenance import cpu_name, provenance_line
 from metareg.engine.provenance import provenance as metareg_provenance
 from metareg.refine import alignment_quality, rotation_angle_deg
 from metareg.register import DEFAULT_CHECKPOINT, default_inlier_threshold, register
@@ -1009,23 +1009,12 @@ def summary_table(folders) -> str:
     return "\n".join(lines) + "\n"
 
 
-def provenance(command: str) -> str:
-    """The provenance line of a result (metareg.engine.provenance: date, CPU, commit, command), with the
+def provenance() -> str:
+    """The provenance line of a result (metareg.engine.provenance: date, CPU, commit, and this
+    process's command line as :func:`metareg.engine.provenance.shown_command` shows it), with the
     threads the timings ran on."""
-    record = metareg_provenance(command=command)
+    record = metareg_provenance()
     return provenance_line(record) + f" ({record['threads']} thread(s))"
-
-
-def _study_command(a, flag: str, middle: str = "", tail: str = "") -> str:
-    """The command line a study's file records: its flag, the pairs and conditions, ``middle``, the
-    threads, ``tail`` and the output folder."""
-    return (
-        f"python benchmarks/registration.py --{flag} --pairs {a.pairs} --conditions "
-        f"{' '.join(a.conditions)}{middle}"
-        + (f" --threads {a.threads}" if a.threads else "")
-        + tail
-        + f" --out {shown_arg(str(a.out))}"
-    )
 
 
 def main() -> None:
@@ -1150,9 +1139,7 @@ def main() -> None:
     if a.big:
         big = big_scan(a.big)
         print(big.pop("printed"))
-        big["provenance"] = provenance(
-            f"python benchmarks/registration.py --big FOLDER --out {shown_arg(str(a.out))}"
-        )
+        big["provenance"] = provenance()
         print(json.dumps(big, indent=1))
         if a.out:
             a.out.mkdir(parents=True, exist_ok=True)
@@ -1173,12 +1160,9 @@ def main() -> None:
             text = study(a.pairs, a.checkpoint, a.conditions, **extra)
             if a.out:
                 a.out.mkdir(parents=True, exist_ok=True)
-                command = _study_command(
-                    a, name.replace("_", "-"), tail=f" --first {a.first}" if extra else ""
-                )
                 stem = name + (f"_from_{a.first}" if extra else "")
                 (a.out / f"{stem}.md").write_text(
-                    f"{provenance(command)} (training categories 0-19; seconds are relative when other "
+                    f"{provenance()} (training categories 0-19; seconds are relative when other "
                     f"work runs)\n\n" + text
                 )
             return
@@ -1186,10 +1170,9 @@ def main() -> None:
         text = open3d_study(a.pairs, a.conditions, a.split)
         if a.out:
             a.out.mkdir(parents=True, exist_ok=True)
-            command = _study_command(a, "open3d-study", middle=f" --split {a.split}")
             version = __import__("open3d").__version__
             (a.out / f"open3d_study_{a.split}.md").write_text(
-                f"{provenance(command)} (Open3D {version}; {a.split} pairs)\n\n" + text
+                f"{provenance()} (Open3D {version}; {a.split} pairs)\n\n" + text
             )
         return
     if a.real:
@@ -1198,12 +1181,9 @@ def main() -> None:
         if a.out:
             a.out.mkdir(parents=True, exist_ok=True)
             stem = "real_meshes_any_rotation" if a.any_rotation else "real_meshes"
-            flag = " --any-rotation" if a.any_rotation else ""
             (a.out / f"{stem}.json").write_text(json.dumps(real, indent=1))
-            threads = f" --threads {a.threads}" if a.threads else ""
-            command = f"python benchmarks/registration.py --real {a.real}{flag}{threads} --out {a.out}"
             (a.out / f"{stem}.md").write_text(
-                f"{provenance(command)} (checkpoint {a.checkpoint.name})\n\n" + format_real(real)
+                f"{provenance()} (checkpoint {a.checkpoint.name})\n\n" + format_real(real)
             )
         return
     result = benchmark(
@@ -1217,20 +1197,12 @@ def main() -> None:
     )
     if a.out:
         a.out.mkdir(parents=True, exist_ok=True)
-        command = (
-            f"python benchmarks/registration.py --pairs {a.pairs} --conditions {' '.join(a.conditions)}"
-            + (f" --threads {a.threads}" if a.threads else "")
-            + (f" --methods {' '.join(repr(m) for m in a.methods)}" if a.methods else "")
-            + (f" --open3d-runs {a.open3d_runs}" if a.open3d_runs != 1 else "")
-            + (" --split train" if a.split == "train" else "")
-            + f" --out {shown_arg(str(a.out))}"
-        )
         meta = {
             "checkpoint": shown_path(a.checkpoint),
             "pairs": a.pairs,
             "machine": f"{cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, "
             f"{torch.get_num_threads()} threads",
-            "provenance": provenance(command),
+            "provenance": provenance(),
         }
         (a.out / "benchmark.json").write_text(json.dumps({"meta": meta, "results": result}, indent=1))
         text = "\n".join(format_condition(c, result[c]) for c in result)

@@ -98,14 +98,15 @@ def tiny_model(tmp_path):
     return path
 
 
-def test_a_study_records_its_output_folder_without_the_machines_path(tmp_path):
-    import argparse
-
+def test_a_result_records_the_command_as_typed_without_the_machines_path(tmp_path, monkeypatch):
+    script = str(Path(registration.__file__).resolve())
     out = tmp_path / "part75-any"
-    a = argparse.Namespace(pairs=5, conditions=["part75-any"], threads=1, out=out)
-    command = registration._study_command(a, "judge-study")
-    assert command.endswith("--out .../part75-any")
-    assert str(tmp_path) not in command
-    inside = Path(registration.__file__).resolve().parents[1] / "results" / "register"
-    a.out = inside
-    assert registration._study_command(a, "judge-study").endswith("--out results/register")
+    argv = [script, "--judge-study", "--pairs", "5", "--conditions", "part75-any", "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    line = registration.provenance()
+    typed = "--judge-study --pairs 5 --conditions part75-any --out .../part75-any"
+    assert f"`python benchmarks/registration.py {typed}`" in line
+    assert str(tmp_path) not in line
+    inside = Path(script).parents[1] / "results" / "register"
+    monkeypatch.setattr(sys, "argv", [script, "--real", "3", "--out", str(inside)])
+    assert "--real 3 --out results/register`" in registration.provenance()
