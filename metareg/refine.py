@@ -349,16 +349,17 @@ def icp_batch(
     target = target_tree.data
     H, N = len(R), len(source)
     for _ in range(int(iterations)):
-        moved = np.einsum("hij,nj->hni", R, source) + t[:, None]  # (H, N, 3)
+        # Batched matrix products rather than einsum: the same sums, several times faster here.
+        moved = source @ R.transpose(0, 2, 1) + t[:, None]  # (H, N, 3)
         d, j = target_tree.query(moved.reshape(-1, 3), k=1)
         d, j = d.reshape(H, N), j.reshape(H, N)
         w = (d <= np.maximum(trim * np.median(d, axis=1, keepdims=True), min_distance)).astype(np.float64)
         q, n = target[j], target_normals[j]  # (H, N, 3)
         A = np.concatenate([np.cross(moved, n), n], axis=2)  # (H, N, 6)
-        b = -np.einsum("hni,hni->hn", moved - q, n)
-        Aw = A * w[..., None]
-        system = np.einsum("hni,hnj->hij", Aw, A) + 1e-9 * np.eye(6)[None]
-        rhs = np.einsum("hni,hn->hi", Aw, b)
+        b = -((moved - q) * n).sum(axis=2)  # (H, N)
+        AwT = (A * w[..., None]).transpose(0, 2, 1)  # (H, 6, N)
+        system = AwT @ A + 1e-9 * np.eye(6)[None]
+        rhs = (AwT @ b[..., None])[..., 0]
         try:
             x = np.linalg.solve(system, rhs[..., None])[..., 0]  # (H, 6)
         except np.linalg.LinAlgError:  # a start kept too few matches to fix a motion: it stays put
@@ -370,5 +371,5 @@ def icp_batch(
                     pass
         dR = _rodrigues(x[:, :3])
         R = dR @ R
-        t = np.einsum("hij,hj->hi", dR, t) + x[:, 3:]
+        t = (dR @ t[..., None])[..., 0] + x[:, 3:]
     return R, t

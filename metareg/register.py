@@ -619,7 +619,7 @@ def _screen(src_s, centres, axes, tree, normals, threshold_n, keep, matched=()):
         t0 = np.concatenate([t0, np.stack([v for _, v in matched])])
         names += [f"matched {i + 1}" for i in range(len(matched))]
     R, t = icp_batch(src_s, R0, t0, tree, normals, iterations=SCREEN_ITERATIONS, min_distance=threshold_n)
-    d, _ = tree.query((np.einsum("hij,nj->hni", R, src_s) + t[:, None]).reshape(-1, 3), k=1)
+    d, _ = tree.query((src_s @ R.transpose(0, 2, 1) + t[:, None]).reshape(-1, 3), k=1)
     cost = np.mean(np.minimum(d.reshape(len(R), -1) / threshold_n, 1.0) ** 2, axis=1)
     kept: list[dict] = []
     for h in np.argsort(cost, kind="stable"):
