@@ -141,6 +141,50 @@ def test_the_compute_note_counts_in_the_singular_and_the_plural():
     assert _count(4, "process", "processes") == "4 processes"
 
 
+def test_table4_trains_every_seed_of_f3d_and_ours_and_reads_their_spread(tmp_path, monkeypatch):
+    """With a preset's seeds > 1, Table 4 trains F3D and ours with each seed (EM and LM seed 0
+    only), its F3D and ours rows are the means over the seeds, one row per seed below them, and its
+    notes give the spread and the verdict as Table 2's do."""
+    import dataclasses
+
+    from metareg.reproduce import REPRO_PRESETS
+    from metareg.reproduce.runner import Reproduction
+
+    monkeypatch.setitem(REPRO_PRESETS, "tinyseeds", dataclasses.replace(REPRO_PRESETS["tiny"], seeds=3))
+    trained = []
+
+    def models(self, specs):
+        trained.extend((run, cfg.train.seed, cfg.meta.enabled) for run, _, cfg in specs)
+        return [torch.nn.Identity() for _ in specs]
+
+    def evaluate(self, predictor, dataset, config, **kw):  # EPE by model and seed: ours 0.1 lower
+        epe = 1.0 + 0.01 * config.train.seed - (0.1 if config.meta.enabled else 0.0)
+        return {"epe": epe, "num_samples": 3}
+
+    monkeypatch.setattr(Reproduction, "models", models)
+    monkeypatch.setattr(Reproduction, "evaluate", evaluate)
+    paths = {"runs": tmp_path / "runs", "results": tmp_path / "res", "data_root": tmp_path / "data"}
+    out = reproduce("table4", "tinyseeds", progress=False, **paths)["table4"]
+    meta = next(run for run, _, enabled in trained if enabled)
+    assert trained == [
+        ("em", 0, False),
+        ("lm", 0, False),
+        ("f3d", 0, False),
+        (meta, 0, True),
+        ("f3d_seed1", 1, False),
+        (f"{meta}_seed1", 1, True),
+        ("f3d_seed2", 2, False),
+        (f"{meta}_seed2", 2, True),
+    ]
+    rows = out["ours"]
+    assert rows["F3D"]["epe"] == pytest.approx(1.01) and rows["ours"]["epe"] == pytest.approx(0.91)
+    assert [rows[f"ours (seed {s})"]["epe"] for s in range(3)] == pytest.approx([0.9, 0.91, 0.92])
+    assert rows["F3D"]["num_samples"] == 3
+    assert any(n.startswith("rows F3D and ours: the mean over seeds 0-2") for n in out["notes"])
+    verdict = next(n for n in out["notes"] if n.startswith("verdict:"))
+    assert "ours beats F3D by more than the seed-to-seed spread" in verdict
+
+
 def test_table5_reports_both_kittilike_constructions(tmp_path, monkeypatch):
     """Table 5 evaluates every method on the main KITTI-like set (frame 2 = frame 1's points moved,
     the paper's data), beside the paper's rows, and again on the two-sweep scans in rows of their

@@ -160,7 +160,9 @@ def _table3(r: Reproduction, started):
     return r.write("table3", rows, notes, started)
 
 
-def _scene_models(r: Reproduction):
+def _scene_models(r: Reproduction, seeds: int = 1):
+    """Table 4's models as {row name: (config, model)}: EM, LM, F3D and ours of seed 0, and F3D and
+    ours of seeds 1 .. seeds - 1 (rows 'F3D (seed s)', 'ours (seed s)'; runs 'f3d_seed<s>', ...)."""
     ds = r.p.scenes
     configs = {
         "FlowNet3D EM": r.config(meta=False, architecture="early_mixture", task="scenes"),
@@ -174,30 +176,50 @@ def _scene_models(r: Reproduction):
         "F3D": "f3d",
         "ours": f"meta_v{configs['ours'].meta.latent_dim}",
     }
+    for seed in range(1, seeds):
+        for name, meta in (("F3D", False), ("ours", True)):
+            configs[f"{name} (seed {seed})"] = r.config(meta=meta, task="scenes", seed=seed)
+            runs[f"{name} (seed {seed})"] = _seed_run(runs[name], seed)
     specs = [(runs[name], ds, cfg) for name, cfg in configs.items()]
     models = r.models(specs)
-    r.ship_runs(specs)
+    r.ship_runs(specs)  # every seed, so that the table comes back by evaluation alone
     return ds, {name: (cfg, model) for (name, cfg), model in zip(configs.items(), models)}
 
 
 def _table4(r: Reproduction, started):
     from ..core.baselines import icp_predictor, neural_prior_predictor, zero_flow_predictor
 
-    ds, models = _scene_models(r)
+    seeds = r.p.seeds
+    ds, models = _scene_models(r, seeds)
     cfg = models["F3D"][0]
     # the zero flow: what a model that learned nothing scores (the mean length of the true flow)
     rows = {"zero flow (beyond the paper)": r.evaluate(zero_flow_predictor(), ds, cfg)}
     rows["ICP"] = r.evaluate(icp_predictor(), ds, cfg)
-    for name, (c, m) in models.items():
-        rows[name] = r.evaluate(model_predictor(m), ds, c)
-    rows["NSFP-style prior (beyond the paper)"] = r.evaluate(
-        neural_prior_predictor(iterations=r.p.nsfp_iterations), ds, cfg
-    )
+    evaluated = {name: r.evaluate(model_predictor(m), ds, c) for name, (c, m) in models.items()}
+    rows["FlowNet3D EM"], rows["FlowNet3D LM"] = evaluated["FlowNet3D EM"], evaluated["FlowNet3D LM"]
     notes = [
         f"data: {ds} (FlowNet3D npz format), {cfg.train.num_points} points per frame (random for training, "
         "the first for testing), metrics over valid (non-occluded, in-view) points",
         f"NSFP-style prior: per-pair MLP, {r.p.nsfp_iterations} Adam iterations, no training data",
     ]
+    if seeds == 1:
+        rows["F3D"], rows["ours"] = evaluated["F3D"], evaluated["ours"]
+    else:
+        per_seed = {
+            name: [evaluated[name]] + [evaluated[f"{name} (seed {s})"] for s in range(1, seeds)]
+            for name in ("F3D", "ours")
+        }
+        rows.update({name: _mean_rows(values) for name, values in per_seed.items()})
+        for name, values in per_seed.items():
+            rows.update({f"{name} (seed {s})": v for s, v in enumerate(values)})
+        notes.append(
+            f"rows F3D and ours: the mean over seeds 0-{seeds - 1}; one row per seed below them; EM and LM "
+            "seed 0 only"
+        )
+        notes += _spread_notes({name: [v["epe"] for v in values] for name, values in per_seed.items()})
+    rows["NSFP-style prior (beyond the paper)"] = r.evaluate(
+        neural_prior_predictor(iterations=r.p.nsfp_iterations), ds, cfg
+    )
     return r.write("table4", rows, notes, started)
 
 
@@ -260,7 +282,8 @@ def _table5(r: Reproduction, started):
             "has fewer), batch 1, no fine-tuning"
         )
     notes.append(
-        f"models: the Table 4 models trained on {ds_train}; set-conv centre counts scaled by the point count"
+        f"models: the Table 4 models (seed 0) trained on {ds_train}; set-conv centre counts scaled by the "
+        "point count"
     )
     return r.write("table5", rows, notes, started)
 
