@@ -18,6 +18,7 @@ import math
 from collections.abc import Iterator, Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from . import ops
@@ -169,10 +170,12 @@ class PairGroupNorm(nn.Module):
         return g
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
-        g = y.reshape(y.shape[0], -1, self.groups, self.channels // self.groups)  # (B, P, G, C/G)
-        var, mean = torch.var_mean(g, dim=(1, 3), keepdim=True, correction=0)
-        g = (g - mean) * torch.rsqrt(var + self.eps)
-        return g.reshape(y.shape) * self.weight + self.bias
+        # torch's fused group norm takes (B, C, P) and groups consecutive channels, as this does;
+        # it is several times faster, forward and backward, than the same statistics composed of
+        # reshapes and element-wise operations.
+        flat = y.reshape(y.shape[0], -1, self.channels).transpose(1, 2)  # (B, C, P)
+        out = F.group_norm(flat, self.groups, self.weight, self.bias, self.eps)
+        return out.transpose(1, 2).reshape(y.shape)
 
     def extra_repr(self) -> str:
         return f"{self.channels}, groups={self.groups}"
