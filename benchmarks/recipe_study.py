@@ -12,10 +12,11 @@ Its reference, ``reference``, is that configuration itself: the run ``meta_v128_
 ``results/long/runs/synthshapes40`` (its logs are committed there, so it is not retrained here), and
 its seeds 1 and 2 give the seed-to-seed spread.
 
-``--study scenes``: each variant is the `long` preset's shipped scene model of ours (FlyingShapes3D,
-4500 steps; theta_2 in the set convs, flow embedding and set up-convs, held small by the penalty
-``loss.theta_weight`` 1, which the paper does not have) with the penalty replaced by a remedy that
-keeps one pair's theta_2 from taking over the batch norms, or with the shape study's adopted recipe:
+``--study scenes``: each variant is the `long` preset's shipped scene model of ours (FlyingShapes3D's
+2000-scene set, as the long preset trains on it, 4500 steps; theta_2 in the set convs, flow
+embedding and set up-convs, held small by the penalty ``loss.theta_weight`` 1, which the paper does
+not have) with the penalty replaced by a remedy that keeps one pair's theta_2 from taking over the
+batch norms, or with the shape study's adopted recipe:
 
     pair_scale   no penalty; each pair's activations divided by their RMS before every batch norm
     group_norm   no penalty; group norms (each pair's own statistics) in the meta-learned layers
@@ -160,6 +161,14 @@ def base_config(study: str = "shapes") -> dict:
     return load_config(STUDIES[study].reference_files()[0]).validate().to_dict()
 
 
+def data_sizes(study: str = "shapes") -> tuple[int, int] | None:
+    """The sizes of the embedded set the long preset, and with it the reference, trained on where
+    they are not the set's default (the scenes: 2000 training scenes); None for the default."""
+    from metareg.reproduce import REPRO_PRESETS
+
+    return (REPRO_PRESETS["long"].sizes or {}).get(STUDIES[study].dataset)
+
+
 def _command(name: str, root: Path, data_root: str, study: str = "shapes") -> list[str]:
     from metareg.core.config import config_from_dict
 
@@ -172,6 +181,9 @@ def _command(name: str, root: Path, data_root: str, study: str = "shapes") -> li
     steps = config.train.steps
     cmd = [sys.executable, "-m", "metareg", "train", "--config", str(path), "--dataset", spec.dataset]
     cmd += ["--data-root", data_root, "--out", str(run), "--pairing", config.train.pairing]
+    sizes = data_sizes(study)
+    if sizes is not None:  # the reference's training data, not the set's default size
+        cmd += ["--sizes", *map(str, sizes)]
     # the validation and checkpoint cadence of reproduce's runs (Reproduction.model)
     cmd += ["--val-every", str(steps // 12), "--val-limit", "200", "--ckpt-every", str(steps // 20)]
     if (run / "checkpoint.pt").exists():
@@ -183,7 +195,7 @@ def run(names: list[str], root: Path, jobs: int, data_root: str, study: str = "s
     from metareg.data.named import EMBEDDED_SIZES, ensure_embedded
 
     dataset = STUDIES[study].dataset
-    ensure_embedded(dataset, data_root, EMBEDDED_SIZES[dataset])  # once, before the jobs
+    ensure_embedded(dataset, data_root, data_sizes(study) or EMBEDDED_SIZES[dataset])  # once, before the jobs
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     pending, active, failed = list(names), [], []
     root.mkdir(parents=True, exist_ok=True)

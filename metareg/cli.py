@@ -45,7 +45,14 @@ def _train(args) -> int:
         config = dataclasses.replace(
             config, train=dataclasses.replace(config.train, pairing=args.pairing)
         ).validate()
-    train, val, _ = splits(args.dataset, args.data_root, num_points=config.train.num_points)
+    sizes = None
+    if args.sizes is not None:
+        from .data.named import DATASETS
+
+        if not DATASETS.get(args.dataset, (None, None, False))[2]:
+            raise ValueError(f"--sizes applies to the embedded stand-ins, not to {args.dataset}.")
+        sizes = tuple(args.sizes)
+    train, val, _ = splits(args.dataset, args.data_root, num_points=config.train.num_points, sizes=sizes)
     if train is None:
         raise ValueError(f"{args.dataset} is an evaluation-only dataset; train on another one.")
     trainer = Trainer(
@@ -167,6 +174,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="a YAML configuration file (overrides --preset)")
     p.add_argument("--dataset", default="synthshapes40", help=f"one of {datasets} (default: synthshapes40)")
     p.add_argument("--data-root", default="data", help="folder of the datasets (default: data)")
+    p.add_argument(
+        "--sizes",
+        type=int,
+        nargs=2,
+        metavar=("TRAIN", "TEST"),
+        help="an embedded stand-in of these sizes (scenes, or shapes per category), in a folder of its "
+        "own under --data-root, generated first if not there, as reproduce's presets use them (the long "
+        "preset's FlyingShapes3D: 2000 50); default: the stand-in's default folder",
+    )
     p.add_argument("--out", required=True, help="run folder: checkpoint.pt, config.yaml, train.csv, val.csv")
     p.add_argument("--steps", type=int, help="total steps (default: the configuration's)")
     p.add_argument("--f3d", action="store_true", help="train the F3D baseline (meta-learner off)")

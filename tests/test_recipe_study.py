@@ -47,6 +47,7 @@ def test_each_variant_changes_exactly_its_reading(tmp_path, name, field, value):
     differ = {k: changed[k] for k in base if base[k] != changed[k]}
     assert differ == {field: tuple(value) if isinstance(value, list) else value}
     assert "--resume" not in cmd and cmd[cmd.index("--pairing") + 1] == "one_to_one"
+    assert "--sizes" not in cmd  # the shapes' long preset trains on the default set
     # theta_2 over every layer reaches the feature propagation and the head, which the reference leaves out
     if name == "theta2_all":
         from metareg.core.learner import RegistrationLearner
@@ -81,3 +82,5 @@ def test_each_scene_variant_changes_exactly_its_remedy(tmp_path, name, changed):
     assert {k: new[k] for k in base if base[k] != new[k]} == changed
     # the scene runs validate as reproduce's do: every twelfth of the 4500 steps
     assert cmd[cmd.index("--val-every") + 1] == "375"
+    # ... and train on the reference's data: the long preset's 2000-scene set, not the default 200
+    assert cmd[cmd.index("--sizes") + 1 :][:2] == ["2000", "50"]

@@ -302,6 +302,31 @@ def test_train_and_evaluate_commands(tmp_path, capsys):
     assert math.isfinite(epe)
 
 
+def test_train_takes_an_embedded_set_of_given_sizes(tmp_path, monkeypatch, capsys):
+    # --sizes reads (and generates) the stand-in of those sizes, as reproduce's presets do: the long
+    # preset's scene models trained on 2000 scenes, not on the default folder's 200.
+    from metareg.cli import main
+    from metareg.data import named
+
+    asked = []
+
+    def splits(name, root, num_points=2048, sizes=None, **kw):
+        asked.append((name, sizes))
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(named, "splits", splits)
+    args = ["train", "--preset", "tiny", "--dataset", "flyingshapes3d", "--out", str(tmp_path / "run")]
+    with pytest.raises(RuntimeError, match="stop here"):
+        main([*args, "--sizes", "2000", "50"])
+    with pytest.raises(RuntimeError, match="stop here"):
+        main(args)
+    assert asked == [("flyingshapes3d", (2000, 50)), ("flyingshapes3d", None)]
+    # a real dataset has no sizes to choose: one sentence says so
+    real = ["train", "--dataset", "modelnet40", "--sizes", "2", "1", "--out", str(tmp_path / "r")]
+    assert main(real) == 2
+    assert "--sizes applies to the embedded stand-ins, not to modelnet40" in capsys.readouterr().err
+
+
 def test_evaluate_names_a_checkpoint_by_its_model():
     # An EM or LM checkpoint has the meta-learner off like F3D; its row must not be called F3D.
     from metareg.cli import model_name
