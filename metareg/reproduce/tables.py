@@ -91,6 +91,21 @@ def _spread_notes(epe: dict[str, list[float]]) -> list[str]:
     return notes
 
 
+def _seed_rows(per_seed: dict[str, list[dict]], also: str = "") -> tuple[dict, list[str]]:
+    """Rows and notes of models evaluated with several seeds ({name: [row of seed 0, 1, ...]}): one
+    seed's row as it is; else the mean, one row per seed below it, and the spread's notes (``also``
+    ends the note that says so)."""
+    if len(next(iter(per_seed.values()))) == 1:
+        return {name: values[0] for name, values in per_seed.items()}, []
+    rows = {name: _mean_rows(values) for name, values in per_seed.items()}
+    for name, values in per_seed.items():
+        rows.update({f"{name} (seed {s})": v for s, v in enumerate(values)})
+    seeds = len(next(iter(per_seed.values())))
+    notes = [f"rows F3D and ours: the mean over seeds 0-{seeds - 1}; one row per seed below them{also}"]
+    notes += _spread_notes({name: [v["epe"] for v in values] for name, values in per_seed.items()})
+    return rows, notes
+
+
 def _table2(r: Reproduction, started):
     ds, specs, pairs = _table2_models(r, r.p.seeds)
     per_seed = {"F3D": [], "ours": []}
@@ -98,16 +113,8 @@ def _table2(r: Reproduction, started):
         per_seed["F3D"].append(r.evaluate(model_predictor(f3d), ds, fc))
         per_seed["ours"].append(r.evaluate(model_predictor(meta), ds, mc))
     notes = [f"data: {ds}, trained on labels 0-19 (train split), tested on labels 20-39 (test split)", _PAIRS]
-    if len(pairs) == 1:
-        rows = {name: values[0] for name, values in per_seed.items()}
-    else:
-        rows = {name: _mean_rows(values) for name, values in per_seed.items()}
-        for name, values in per_seed.items():
-            rows.update({f"{name} (seed {s})": v for s, v in enumerate(values)})
-        notes.append(
-            f"rows F3D and ours: the mean over seeds 0-{len(pairs) - 1}; one row per seed below them"
-        )
-        notes += _spread_notes({name: [v["epe"] for v in values] for name, values in per_seed.items()})
+    rows, seed_notes = _seed_rows(per_seed)
+    notes += seed_notes
     r.ship_runs(specs)  # every seed, so that the table comes back by evaluation alone
     return r.write("table2", rows, notes, started)
 
@@ -202,21 +209,13 @@ def _table4(r: Reproduction, started):
         "the first for testing), metrics over valid (non-occluded, in-view) points",
         f"NSFP-style prior: per-pair MLP, {r.p.nsfp_iterations} Adam iterations, no training data",
     ]
-    if seeds == 1:
-        rows["F3D"], rows["ours"] = evaluated["F3D"], evaluated["ours"]
-    else:
-        per_seed = {
-            name: [evaluated[name]] + [evaluated[f"{name} (seed {s})"] for s in range(1, seeds)]
-            for name in ("F3D", "ours")
-        }
-        rows.update({name: _mean_rows(values) for name, values in per_seed.items()})
-        for name, values in per_seed.items():
-            rows.update({f"{name} (seed {s})": v for s, v in enumerate(values)})
-        notes.append(
-            f"rows F3D and ours: the mean over seeds 0-{seeds - 1}; one row per seed below them; EM and LM "
-            "seed 0 only"
-        )
-        notes += _spread_notes({name: [v["epe"] for v in values] for name, values in per_seed.items()})
+    per_seed = {
+        name: [evaluated[name]] + [evaluated[f"{name} (seed {s})"] for s in range(1, seeds)]
+        for name in ("F3D", "ours")
+    }
+    seed_rows, seed_notes = _seed_rows(per_seed, also="; EM and LM seed 0 only")
+    rows.update(seed_rows)
+    notes += seed_notes
     rows["NSFP-style prior (beyond the paper)"] = r.evaluate(
         neural_prior_predictor(iterations=r.p.nsfp_iterations), ds, cfg
     )
