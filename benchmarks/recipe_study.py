@@ -135,6 +135,14 @@ STUDIES: dict[str, Study] = {
                 {"meta": {"meta_layers": ["*"]}, "loss": {"kl_weight": 0.3}},
                 "the penalty kept; theta_2 over every layer and KL 0.3, the recipe the shapes adopted",
             ),
+            # the one remedy that beat F3D, with the shapes' reading of theta_2's layers and KL
+            "warmup_recipe": (
+                {
+                    "meta": {"theta2_warmup": 750, "meta_layers": ["*"]},
+                    "loss": {"theta_weight": 0.0, "kl_weight": 0.3},
+                },
+                "no theta_2 penalty; the warm-up, theta_2 over every layer and KL 0.3 (the shapes' recipe)",
+            ),
         },
         adopted=(),
         reference_what="the shipped scene model of ours (theta_2 penalty 1)",

@@ -67,6 +67,15 @@ def test_each_variant_changes_exactly_its_reading(tmp_path, name, field, value):
         ("group_norm", {"loss.theta_weight": 0.0, "meta.norm": "group"}),
         ("warmup", {"loss.theta_weight": 0.0, "meta.theta2_warmup": 750}),
         ("shape_recipe", {"meta.meta_layers": ("*",), "loss.kl_weight": 0.3}),
+        (
+            "warmup_recipe",
+            {
+                "loss.theta_weight": 0.0,
+                "meta.theta2_warmup": 750,
+                "meta.meta_layers": ("*",),
+                "loss.kl_weight": 0.3,
+            },
+        ),
     ],
 )
 def test_each_scene_variant_changes_exactly_its_remedy(tmp_path, name, changed):
