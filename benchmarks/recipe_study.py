@@ -22,6 +22,7 @@ batch norms, or with the shape study's adopted recipe:
     group_norm   no penalty; group norms (each pair's own statistics) in the meta-learned layers
     warmup       no penalty; theta_2 off for 750 steps, then scaled up linearly until step 1500
     shape_recipe the penalty kept; theta_2 over every layer and KL 0.3, as the shapes adopted
+    warmup_recipe no penalty; the warm-up with theta_2 over every layer and KL 0.3
 
 Its reference is the shipped ``meta_v128`` of ``metareg/pretrained/long/flyingshapes3d`` and the
 bar to clear is the shipped F3D beside it (their logs are shipped, so neither is retrained here).
