@@ -244,7 +244,55 @@ def _summary(rows: list[dict]) -> dict:
     }
 
 
-def report(root: Path, out: Path, study: str = "shapes") -> None:
+def _weights(name: str, spec: Study, root: Path, refs: dict[str, Path]) -> Path | None:
+    """The final weights of a run of the study: a variant's checkpoint (or its kept weights) in
+    ``root``, the reference's and the shipped baselines' files beside their validation logs."""
+    if name in refs:
+        path = refs[name]
+        path = (
+            path.with_name(path.name.removesuffix(".val.csv") + ".pt")
+            if path.name.endswith(".val.csv")
+            else None
+        )
+        return path if path is not None and path.exists() else None
+    for f in ("checkpoint.pt", "weights.pt"):
+        if (root / name / f).exists():
+            return root / name / f
+    return None
+
+
+def final_on_same_pairs(paths: dict[str, Path], study: str, data_root: str) -> dict[str, dict]:
+    """Validation EPE of each run's final weights on the same held-out pairs (the first 200, as the
+    runs validate): the shipped scene models' own logs validated on the first 20 only, so their
+    curves and the variants' are not on the same pairs. name -> {'epe', 'pairs', 'step'}."""
+    from metareg.core.config import config_from_dict
+    from metareg.data.named import splits
+    from metareg.engine.checkpoint import load_checkpoint, model_from_checkpoint
+    from metareg.engine.evaluate import evaluate, model_predictor
+
+    out = {}
+    for name, path in paths.items():
+        state = load_checkpoint(path)
+        config = config_from_dict(state["config"])
+        _, val, _ = splits(
+            STUDIES[study].dataset, data_root, num_points=config.train.num_points, sizes=data_sizes(study)
+        )
+        model = model_from_checkpoint(state, path).eval()
+        s = evaluate(model_predictor(model), val, config, batch_size=config.train.batch_size, limit=200)
+        out[name] = {
+            "epe": round(float(s["epe"]), 4),
+            "pairs": int(s["num_samples"]),
+            "step": int(state["step"]),
+        }
+        print(
+            f"[{name}] final weights (step {state['step']}) on {s['num_samples']} held-out pairs: "
+            f"EPE {s['epe']:.4f}",
+            flush=True,
+        )
+    return out
+
+
+def report(root: Path, out: Path, study: str = "shapes", data_root: str | None = None) -> None:
     import shutil
 
     import matplotlib
@@ -281,6 +329,14 @@ def report(root: Path, out: Path, study: str = "shapes") -> None:
         at = _summary([r for r in reference_rows if r["step"] <= steps])
         summary[name]["reference_last3_at_same_steps"] = at["val_epe_last3"]
         summary[name]["against_reference"] = round(summary[name]["val_epe_last3"] - at["val_epe_last3"], 4)
+    for name, path in {**refs, **runs}.items():
+        summary[name]["val_pairs"] = int(_val(path)[-1]["num_samples"])
+    if data_root is not None:
+        weights = {n: w for n in summary if (w := _weights(n, spec, root, refs)) is not None}
+        for name, r in final_on_same_pairs(weights, study, data_root).items():
+            summary[name]["final_weights_epe"] = r["epe"]
+            summary[name]["final_weights_pairs"] = r["pairs"]
+            summary[name]["final_weights_step"] = r["step"]
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, path in {**refs, **runs}.items():
         rows = _val(path)
@@ -301,8 +357,9 @@ def report(root: Path, out: Path, study: str = "shapes") -> None:
         del result["seed_spread_last3"]
     (out / f"{spec.file}.json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [
-        "| run | reading | steps | val EPE, last 3 checks | final | best | vs reference, same steps |",
-        "|---|---|---|---|---|---|---|",
+        "| run | reading | steps | pairs | val EPE, last 3 checks | final | best | vs reference, same steps "
+        "| final weights, the same held-out pairs |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in summary.items():
         if name in variants:
@@ -316,9 +373,13 @@ def report(root: Path, out: Path, study: str = "shapes") -> None:
         if name in spec.adopted:
             what += " (adopted)"
         delta = f"{s['against_reference']:+.4f}" if "against_reference" in s else "-"
+        same = "-"
+        if "final_weights_epe" in s:
+            n, step = s["final_weights_pairs"], s["final_weights_step"]
+            same = f"{s['final_weights_epe']:.4f} ({n} pairs, step {step})"
         lines.append(
-            f"| {name} | {what} | {s['steps']} | {s['val_epe_last3']:.4f} | {s['val_epe_final']:.4f} "
-            f"| {s['val_epe_best']:.4f} | {delta} |"
+            f"| {name} | {what} | {s['steps']} | {s['val_pairs']} | {s['val_epe_last3']:.4f} "
+            f"| {s['val_epe_final']:.4f} | {s['val_epe_best']:.4f} | {delta} | {same} |"
         )
     if spread is not None:
         lines.append("")
@@ -344,6 +405,12 @@ def main() -> None:
     s.add_argument(
         "--out", type=Path, default=None, help="default: results/study/recipe or results/study/scenes"
     )
+    s.add_argument(
+        "--data-root",
+        default=None,
+        help="evaluate every run's final weights on the same held-out pairs (read from here); "
+        "default: the logs only",
+    )
     a = p.parse_args()
     spec = STUDIES[a.study]
     if a.cmd == "run":
@@ -355,7 +422,7 @@ def main() -> None:
             )
         run(a.names or list(spec.variants), a.root, a.jobs, a.data_root, a.study)
     else:
-        report(a.root, a.out or Path("results/study") / spec.file, a.study)
+        report(a.root, a.out or Path("results/study") / spec.file, a.study, a.data_root)
 
 
 if __name__ == "__main__":

@@ -93,3 +93,22 @@ def test_each_scene_variant_changes_exactly_its_remedy(tmp_path, name, changed):
     assert cmd[cmd.index("--val-every") + 1] == "375"
     # ... and train on the reference's data: the long preset's 2000-scene set, not the default 200
     assert cmd[cmd.index("--sizes") + 1 :][:2] == ["2000", "50"]
+
+
+def test_the_report_finds_every_runs_final_weights(tmp_path):
+    """The report evaluates final weights on the same held-out pairs: the shipped reference's and
+    F3D's files beside their logs, a variant's checkpoint in the runs folder (else its kept weights)."""
+    spec = study.STUDIES["scenes"]
+    refs = {"reference": spec.reference_files()[1], **spec.beside}
+    assert study._weights("reference", spec, tmp_path, refs) == study.SCENES_SHIPPED / "meta_v128.pt"
+    assert study._weights("f3d", spec, tmp_path, refs) == study.SCENES_SHIPPED / "f3d.pt"
+    assert study._weights("warmup", spec, tmp_path, refs) is None
+    (tmp_path / "warmup").mkdir()
+    (tmp_path / "warmup" / "weights.pt").write_bytes(b"")
+    assert study._weights("warmup", spec, tmp_path, refs) == tmp_path / "warmup" / "weights.pt"
+    (tmp_path / "warmup" / "checkpoint.pt").write_bytes(b"")
+    assert study._weights("warmup", spec, tmp_path, refs) == tmp_path / "warmup" / "checkpoint.pt"
+    # the shape study's reference is a run folder of logs alone
+    shapes = study.STUDIES["shapes"]
+    shape_refs = {"reference": shapes.reference_files()[1], **shapes.beside}
+    assert study._weights("reference", shapes, tmp_path, shape_refs) is None
