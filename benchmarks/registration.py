@@ -1012,9 +1012,26 @@ def summary_table(folders) -> str:
 def provenance() -> str:
     """The provenance line of a result (metareg.engine.provenance: date, CPU, commit, and this
     process's command line as :func:`metareg.engine.provenance.shown_command` shows it), with the
-    threads the timings ran on."""
+    torch threads and cores the timings ran on."""
     record = metareg_provenance()
-    return provenance_line(record) + f" ({record['threads']} thread(s))"
+    cores = len(os.sched_getaffinity(0))
+    return (
+        provenance_line(record) + f" ({record['threads']} torch thread(s), {cores} core(s) for every method)"
+    )
+
+
+def pin_to_cores(n: int) -> set[int]:
+    """Restrict this process, every thread it has and every thread it will start, to ``n`` of the
+    cores it may use. ``torch.set_num_threads`` reaches torch alone: Open3D's RANSAC and FPFH run
+    on a thread pool of their own and numpy's BLAS on another, and without this they take every
+    core while the timings say one thread. Returns the cores kept."""
+    cores = set(sorted(os.sched_getaffinity(0))[:n])
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cores)
+        except (ProcessLookupError, PermissionError):  # a thread that has just ended
+            pass
+    return cores
 
 
 def main() -> None:
@@ -1027,7 +1044,13 @@ def main() -> None:
         default=list(CONDITIONS),
         choices=CONDITIONS + tuple(PARTIAL) + ANY_CONDITIONS,
     )
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="cores for every method: torch's threads, and the process held to that many cores, "
+        "which bounds Open3D's and numpy's own threads too (default: torch's threads, all cores)",
+    )
     p.add_argument("--no-open3d", action="store_true")
     p.add_argument(
         "--open3d-runs",
@@ -1130,6 +1153,7 @@ def main() -> None:
     a = p.parse_args()
     if a.threads:
         torch.set_num_threads(a.threads)
+        pin_to_cores(a.threads)
     if a.picture:
         print(picture(a.picture))
         return

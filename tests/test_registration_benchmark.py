@@ -110,3 +110,26 @@ def test_a_result_records_the_command_as_typed_without_the_machines_path(tmp_pat
     inside = Path(script).parents[1] / "results" / "register"
     monkeypatch.setattr(sys, "argv", [script, "--real", "3", "--out", str(inside)])
     assert "--real 3 --out results/register`" in registration.provenance()
+
+
+def test_threads_hold_every_thread_of_the_benchmark_to_that_many_cores():
+    """``--threads 1`` must bound Open3D's and numpy's own thread pools too, not torch's alone:
+    every thread there is, and every thread started later, runs on the one core kept."""
+    import os
+    import subprocess
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core: nothing to hold back")
+    code = (
+        "import os, sys, threading\n"
+        f"sys.path.insert(0, {str(Path(registration.__file__).parent)!r})\n"
+        "import registration\n"
+        "kept = registration.pin_to_cores(1)\n"
+        "seen = []\n"
+        "t = threading.Thread(target=lambda: seen.append(os.sched_getaffinity(0)))\n"
+        "t.start(); t.join()\n"
+        "tasks = [os.sched_getaffinity(int(tid)) for tid in os.listdir('/proc/self/task')]\n"
+        "print(len(kept), len(seen[0]), max(len(c) for c in tasks))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["1", "1", "1"]
