@@ -115,7 +115,9 @@ STUDIES: dict[str, Study] = {
     "scenes": Study(
         dataset="flyingshapes3d",
         reference=SCENES_SHIPPED / "meta_v128",
-        beside={"f3d": SCENES_SHIPPED / "f3d.val.csv"},
+        # F3D's seed 1 validated on all 200 held-out scenes, as the variants do (the shipped seed 0
+        # and the reference on the first 20 of them)
+        beside={"f3d": SCENES_SHIPPED / "f3d.val.csv", "f3d_seed1": SCENES_SHIPPED / "f3d_seed1.val.csv"},
         seeds=(),
         variants={
             "pair_scale": (
