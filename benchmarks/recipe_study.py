@@ -343,7 +343,9 @@ def report(root: Path, out: Path, study: str = "shapes", data_root: str | None =
     for name, path in {**refs, **runs}.items():
         rows = _val(path)
         grey = name in spec.beside  # the reference's other seeds, or the baseline
-        style = {"color": "0.6", "lw": 1} if grey else {"lw": 2 if name == "reference" else 1.5}
+        style = {"lw": 2 if name == "reference" else 1.5}
+        if grey:  # told apart by their dashes
+            style = {"color": "0.6", "lw": 1, "ls": ("-", "--", ":")[list(spec.beside).index(name) % 3]}
         ax.plot([r["step"] for r in rows], [r["epe"] for r in rows], label=name, **style)
     ax.set_xlabel("step (batch 16)")
     ax.set_ylabel(f"validation EPE ({spec.held_out})")
