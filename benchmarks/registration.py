@@ -1024,7 +1024,9 @@ def pin_to_cores(n: int) -> set[int]:
     """Restrict this process, every thread it has and every thread it will start, to ``n`` of the
     cores it may use. ``torch.set_num_threads`` reaches torch alone: Open3D's RANSAC and FPFH run
     on a thread pool of their own and numpy's BLAS on another, and without this they take every
-    core while the timings say one thread. Returns the cores kept."""
+    core while the timings say one thread. Call it before Open3D is first imported (``main`` does):
+    a pool Open3D has already started kept a thread on another core when pinned afterwards.
+    Returns the cores kept."""
     cores = set(sorted(os.sched_getaffinity(0))[:n])
     for tid in os.listdir("/proc/self/task"):
         try:
