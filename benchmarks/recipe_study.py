@@ -243,43 +243,41 @@ def _summary(rows: list[dict]) -> dict:
         "val_epe_final": round(rows[-1]["epe"], 4),
         "val_epe_last3": round(sum(r["epe"] for r in last) / len(last), 4),
         "val_epe_best": round(min(r["epe"] for r in rows), 4),
+        "val_pairs": int(rows[-1]["num_samples"]),
     }
 
 
-def _weights(name: str, spec: Study, root: Path, refs: dict[str, Path]) -> Path | None:
+def _weights(name: str, root: Path, refs: dict[str, Path]) -> Path | None:
     """The final weights of a run of the study: a variant's checkpoint (or its kept weights) in
     ``root``, the reference's and the shipped baselines' files beside their validation logs."""
     if name in refs:
-        path = refs[name]
-        path = (
-            path.with_name(path.name.removesuffix(".val.csv") + ".pt")
-            if path.name.endswith(".val.csv")
-            else None
+        log = refs[name]
+        found = (
+            [log.with_name(log.name.removesuffix(".val.csv") + ".pt")]
+            if log.name.endswith(".val.csv")
+            else []
         )
-        return path if path is not None and path.exists() else None
-    for f in ("checkpoint.pt", "weights.pt"):
-        if (root / name / f).exists():
-            return root / name / f
-    return None
+    else:
+        found = [root / name / "checkpoint.pt", root / name / "weights.pt"]
+    return next((p for p in found if p.exists()), None)
 
 
 def final_on_same_pairs(paths: dict[str, Path], study: str, data_root: str) -> dict[str, dict]:
     """Validation EPE of each run's final weights on the same held-out pairs (the first 200, as the
     runs validate): the shipped scene models' own logs validated on the first 20 only, so their
     curves and the variants' are not on the same pairs. name -> {'epe', 'pairs', 'step'}."""
-    from metareg.core.config import config_from_dict
     from metareg.data.named import splits
-    from metareg.engine.checkpoint import load_checkpoint, model_from_checkpoint
+    from metareg.engine.checkpoint import load_model
     from metareg.engine.evaluate import evaluate, model_predictor
 
-    out = {}
+    out, held_out = {}, {}  # the held-out pairs, read once per points per cloud
     for name, path in paths.items():
-        state = load_checkpoint(path)
-        config = config_from_dict(state["config"])
-        _, val, _ = splits(
-            STUDIES[study].dataset, data_root, num_points=config.train.num_points, sizes=data_sizes(study)
-        )
-        model = model_from_checkpoint(state, path).eval()
+        model, state = load_model(path)
+        config = model.config
+        n = config.train.num_points
+        if n not in held_out:
+            held_out[n] = splits(STUDIES[study].dataset, data_root, num_points=n, sizes=data_sizes(study))[1]
+        val = held_out[n]
         s = evaluate(model_predictor(model), val, config, batch_size=config.train.batch_size, limit=200)
         out[name] = {
             "epe": round(float(s["epe"]), 4),
@@ -318,12 +316,13 @@ def report(root: Path, out: Path, study: str = "shapes", data_root: str | None =
         if (dst / "val.csv").exists():
             runs[name] = dst / "val.csv"
     refs = {"reference": spec.reference_files()[1], **spec.beside}
-    summary = {n: _summary(_val(p)) for n, p in {**refs, **runs}.items()}
+    logs = {n: _val(p) for n, p in {**refs, **runs}.items()}
+    summary = {n: _summary(rows) for n, rows in logs.items()}
     spread = None
     if spec.seeds:
         seeds = [summary[n]["val_epe_last3"] for n in ("reference", *spec.seeds)]
         spread = round(max(seeds) - min(seeds), 4)
-    reference_rows = _val(refs["reference"])
+    reference_rows = logs["reference"]
     for name in runs:
         steps = summary[name]["steps"]
         summary[name]["complete"] = steps >= int(reference_rows[-1]["step"])
@@ -331,17 +330,14 @@ def report(root: Path, out: Path, study: str = "shapes", data_root: str | None =
         at = _summary([r for r in reference_rows if r["step"] <= steps])
         summary[name]["reference_last3_at_same_steps"] = at["val_epe_last3"]
         summary[name]["against_reference"] = round(summary[name]["val_epe_last3"] - at["val_epe_last3"], 4)
-    for name, path in {**refs, **runs}.items():
-        summary[name]["val_pairs"] = int(_val(path)[-1]["num_samples"])
     if data_root is not None:
-        weights = {n: w for n in summary if (w := _weights(n, spec, root, refs)) is not None}
+        weights = {n: w for n in summary if (w := _weights(n, root, refs)) is not None}
         for name, r in final_on_same_pairs(weights, study, data_root).items():
             summary[name]["final_weights_epe"] = r["epe"]
             summary[name]["final_weights_pairs"] = r["pairs"]
             summary[name]["final_weights_step"] = r["step"]
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for name, path in {**refs, **runs}.items():
-        rows = _val(path)
+    for name, rows in logs.items():
         grey = name in spec.beside  # the reference's other seeds, or the baseline
         style = {"lw": 2 if name == "reference" else 1.5}
         if grey:  # told apart by their dashes

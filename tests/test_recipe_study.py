@@ -100,15 +100,15 @@ def test_the_report_finds_every_runs_final_weights(tmp_path):
     F3D's files beside their logs, a variant's checkpoint in the runs folder (else its kept weights)."""
     spec = study.STUDIES["scenes"]
     refs = {"reference": spec.reference_files()[1], **spec.beside}
-    assert study._weights("reference", spec, tmp_path, refs) == study.SCENES_SHIPPED / "meta_v128.pt"
-    assert study._weights("f3d", spec, tmp_path, refs) == study.SCENES_SHIPPED / "f3d.pt"
-    assert study._weights("warmup", spec, tmp_path, refs) is None
+    assert study._weights("reference", tmp_path, refs) == study.SCENES_SHIPPED / "meta_v128.pt"
+    assert study._weights("f3d", tmp_path, refs) == study.SCENES_SHIPPED / "f3d.pt"
+    assert study._weights("warmup", tmp_path, refs) is None
     (tmp_path / "warmup").mkdir()
     (tmp_path / "warmup" / "weights.pt").write_bytes(b"")
-    assert study._weights("warmup", spec, tmp_path, refs) == tmp_path / "warmup" / "weights.pt"
+    assert study._weights("warmup", tmp_path, refs) == tmp_path / "warmup" / "weights.pt"
     (tmp_path / "warmup" / "checkpoint.pt").write_bytes(b"")
-    assert study._weights("warmup", spec, tmp_path, refs) == tmp_path / "warmup" / "checkpoint.pt"
+    assert study._weights("warmup", tmp_path, refs) == tmp_path / "warmup" / "checkpoint.pt"
     # the shape study's reference is a run folder of logs alone
     shapes = study.STUDIES["shapes"]
     shape_refs = {"reference": shapes.reference_files()[1], **shapes.beside}
-    assert study._weights("reference", shapes, tmp_path, shape_refs) is None
+    assert study._weights("reference", tmp_path, shape_refs) is None

@@ -95,12 +95,12 @@ def _seed_rows(per_seed: dict[str, list[dict]], also: str = "") -> tuple[dict, l
     """Rows and notes of models evaluated with several seeds ({name: [row of seed 0, 1, ...]}): one
     seed's row as it is; else the mean, one row per seed below it, and the spread's notes (``also``
     ends the note that says so)."""
-    if len(next(iter(per_seed.values()))) == 1:
+    seeds = len(next(iter(per_seed.values())))
+    if seeds == 1:
         return {name: values[0] for name, values in per_seed.items()}, []
     rows = {name: _mean_rows(values) for name, values in per_seed.items()}
     for name, values in per_seed.items():
         rows.update({f"{name} (seed {s})": v for s, v in enumerate(values)})
-    seeds = len(next(iter(per_seed.values())))
     notes = [f"rows F3D and ours: the mean over seeds 0-{seeds - 1}; one row per seed below them{also}"]
     notes += _spread_notes({name: [v["epe"] for v in values] for name, values in per_seed.items()})
     return rows, notes
